@@ -1,9 +1,10 @@
-"""Which of the worker's joints the camera cannot see: one physics ray from the camera to each joint.
+"""Which of the worker's joints the camera cannot see: physics rays from the camera to each joint and
+around it.
 
 Consumes the scene's physics system, the camera position, the joints' true positions ((N, 3), m, world)
 and the worker's collision capsules; produces an (N,) bool mask, True where something other than the
-worker's own flesh around that joint is in the way: a robot link, the bench, an apple, or another part
-of the worker (a forearm in front of the chest). A body tracker estimates joint centres inside the
+worker's own flesh around that joint covers most of the body part there: a robot link, the bench, an
+apple, or another part of the worker (one hand behind the other). A body tracker estimates joint centres inside the
 body from its surface, so the capsule that holds a joint does not hide it. The mask feeds
 ``twin.worker.TrackingNoise``, which then reports the joint as inferred, as the Kinect SDK does.
 
@@ -40,6 +41,25 @@ def holders(joints: np.ndarray, capsules: Sequence[Capsule], margin_m: float = M
     return [{links[k] for k in np.flatnonzero(row)} for row in inside]
 
 
+OFFSET_FRACTION = 0.6
+"""The rays around a joint aim this far out from it, as a share of the radius of the flesh around it."""
+DEFAULT_RADIUS_M = 0.03
+"""The flesh radius assumed around a joint that no capsule holds."""
+
+
+def _blocked(physx, eye: np.ndarray, target: np.ndarray, own: set[str], worker_prefix: str, margin_m: float) -> bool:
+    d = np.asarray(target - eye, np.float64)
+    dist = float(np.linalg.norm(d))
+    if dist <= margin_m:
+        return False
+    hit = physx.raycast(eye.astype(np.float32), (d / dist).astype(np.float32), dist - margin_m)
+    if hit is None:
+        return False
+    name = hit.component.entity.name if hit.component is not None else ""
+    # The ray entering the flesh around the joint means the tracker sees that part of the body.
+    return not (name.startswith(worker_prefix) and name[len(worker_prefix):] in own)
+
+
 def occluded_joints(
     physx: sapien.physx.PhysxCpuSystem,
     camera_position: Sequence[float],
@@ -49,22 +69,32 @@ def occluded_joints(
     worker_prefix: str = "worker/",
     margin_m: float = MARGIN_M,
 ) -> np.ndarray:
-    """(N,) bool: True where the first thing a ray from the camera hits before the joint is not the
-    flesh around that joint. Joints beyond ``margin_m`` of the camera only (a joint at the lens is seen)."""
-    eye = np.asarray(camera_position, np.float32).reshape(3)
+    """(N,) bool: True where the camera cannot see the body part around a joint: the ray to the joint
+    and all four rays to points around it (``OFFSET_FRACTION`` of the flesh radius out,
+    across the line of sight) first hit something that is not that flesh. A body tracker fits joints to
+    the visible surface of each body part, so a thin thing across the line of sight (a gripper finger
+    before a hand, a forearm before the chest) does not hide the joint, while a part covered for the most
+    of its width does. Joints within ``margin_m`` of the camera are seen."""
+    eye = np.asarray(camera_position, np.float64).reshape(3)
     pts = np.asarray(joints, float).reshape(-1, 3)
     own = holders(pts, capsules, margin_m)
+    radius = {c.link: c.radius_m for c in capsules}
     mask = np.zeros(len(pts), bool)
     for j, p in enumerate(pts):
-        d = np.asarray(p - eye, np.float64)
-        dist = float(np.linalg.norm(d))
-        if dist <= margin_m:
+        if not _blocked(physx, eye, p, own[j], worker_prefix, margin_m):
             continue
-        hit = physx.raycast(eye, (d / dist).astype(np.float32), dist - margin_m)
-        if hit is None:
+        view = p - eye
+        n = float(np.linalg.norm(view))
+        if n <= margin_m:
             continue
-        name = hit.component.entity.name if hit.component is not None else ""
-        if name.startswith(worker_prefix) and name[len(worker_prefix):] in own[j]:
-            continue  # the ray entered the flesh around the joint: the tracker sees the joint
-        mask[j] = True
+        view /= n
+        across = np.cross(view, (0.0, 0.0, 1.0))
+        if np.linalg.norm(across) < 1e-6:
+            across = np.cross(view, (1.0, 0.0, 0.0))
+        across /= np.linalg.norm(across)
+        up = np.cross(across, view)
+        r = OFFSET_FRACTION * max((radius[link] for link in own[j]), default=DEFAULT_RADIUS_M)
+        offsets = (across, -across, up, -up)
+        blocked = sum(_blocked(physx, eye, p + r * o, own[j], worker_prefix, margin_m) for o in offsets)
+        mask[j] = blocked == len(offsets)
     return mask

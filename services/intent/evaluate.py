@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from proto.intent import INTENT_AREAS
-from services.intent.squeeze import NON_COLLABORATIVE_INDEX, SQUEEZED_LABELS, squeeze_indices
+from services.intent.squeeze import COLLABORATIVE_INDICES, NON_COLLABORATIVE_INDEX, SQUEEZED_LABELS, squeeze_indices
 
 HANDS = ("left", "right")
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "model"
@@ -66,6 +66,11 @@ def method_metrics(pred: np.ndarray, true: np.ndarray) -> dict[str, Any]:
         return {"per_horizon": [None] * pred.shape[1], "accuracy": None, "squeezed": None,
                 "confusion": np.zeros((k, k), int).tolist(), "windows": 0}
     sp, st = squeeze_indices(pred), squeeze_indices(true)
+    # Where the errors are: windows by the first future step whose true area is collaborative.
+    collab = np.isin(true, COLLABORATIVE_INDICES)
+    onset = np.where(collab.any(axis=1), collab.argmax(axis=1) + 1, 0)  # 0: none of the 7
+    by_onset = {int(k): {"windows": int((onset == k).sum()), "squeezed": float((sp[onset == k] == st[onset == k]).mean())}
+                for k in range(pred.shape[1] + 1) if (onset == k).any()}  # fmt: skip
     recall = {name: (float((sp[st == i] == i).mean()) if (st == i).any() else None)
               for i, name in enumerate(SQUEEZED_LABELS)}
     present = [v for v in recall.values() if v is not None]
@@ -78,6 +83,7 @@ def method_metrics(pred: np.ndarray, true: np.ndarray) -> dict[str, Any]:
         "confusion": confusion(true, pred, k).tolist(),
         "confusion_per_horizon": [confusion(true[:, i], pred[:, i], k).tolist() for i in range(pred.shape[1])],
         "squeezed_confusion": confusion(st, sp, len(SQUEEZED_LABELS)).tolist(),
+        "squeezed_by_onset": by_onset,
         "windows": int(len(pred)),
     }
 
@@ -474,6 +480,18 @@ def write_report(result: dict[str, Any], path: str | Path) -> Path:
     for m in METHODS:
         rec = result[m]["squeezed_recall"]
         lines.append(f"| {METHOD_TITLES[m]} | " + " | ".join(_pct(rec[k]) for k in SQUEEZED_LABELS) + " |")
+    lines += ["", "Where the squeezed errors are: windows by the first of the 7 future frames whose true area is "
+              "collaborative (none: the hand stays out of A, B, C). A visit that starts at t+3 or later is a reach "
+              "that has barely begun, or not begun, at frame t; its squeezed label is collaborative only if the "
+              "hand is to stay three frames or more.", "",
+              "| first collaborative frame | windows | " + " | ".join(METHOD_TITLES[m] for m in METHODS) + " |",
+              "| --- | ---: | " + " | ".join("---:" for _ in METHODS) + " |"]
+    onsets = sorted({int(k) for m in METHODS for k in result[m].get("squeezed_by_onset", {})})
+    for k in onsets:
+        rows = [result[m]["squeezed_by_onset"].get(str(k), result[m]["squeezed_by_onset"].get(k)) for m in METHODS]
+        windows = next(r["windows"] for r in rows if r)
+        lines.append(f"| {'none' if k == 0 else f't+{k}'} | {windows} | "
+                     + " | ".join(_pct(r["squeezed"]) if r else "" for r in rows) + " |")
     lines += ["", f"![accuracy per horizon]({plots['horizon']})", "", "## Per hand (%)", "",
               "| hand | method | t+1 | t+4 | t+7 | all | squeezed |",
               "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from common.ports import Input, Ports
 from proto import topics
+from proto.sensors import BODY_JOINTS
 
 
 @dataclass
@@ -45,6 +46,13 @@ def _limbs() -> list[LimbCapsule]:
     return out
 
 
+TRUNK_JOINTS = ("spine_base", "spine_shoulder", "neck", "head", "shoulder_left", "shoulder_right")
+"""The joints of the default limbs that belong to the trunk."""
+RIGID_GROUPS = (TRUNK_JOINTS,) + tuple(
+    (f"wrist_{side}", f"hand_tip_{side}", f"thumb_{side}") for side in ("left", "right"))
+"""The default ``HumanConfig.rigid_groups``: the trunk and each hand."""
+
+
 @dataclass
 class HumanConfig:
     """How the skeleton becomes capsules and speeds."""
@@ -66,6 +74,19 @@ class HumanConfig:
     of this time constant (3 frames at 30 Hz): the tracker's jitter would otherwise read as speed."""
     max_gap_s: float = 0.3
     """Two frames further apart than this restart the velocity filter (no speed through a gap)."""
+    rigid_groups: list[list[str]] = field(default_factory=lambda: [list(g) for g in RIGID_GROUPS])
+    """Joints that move together as one body (members that no limb above uses are left out). A joint of a group whose own speed is
+    not measured (occluded, or not yet timed) is taken to move no faster than the fastest measured joint
+    of its group plus ``rigid_speed_margin_m_s``; with no measured joint in the group, the separation
+    criterion's ``default_human_speed_m_s`` applies. The default groups: the trunk of a worker standing
+    at the bench (spine, neck, head and shoulders; its fastest points in a lean, the head, or a twist,
+    the shoulders, are the ones furthest from the pivot, and the body tracker rarely loses all of them at
+    once, while the robot's arms often hide the sternum, ``spine_shoulder``, from a camera behind it), and
+    each hand (wrist, hand tip, thumb: a palm a few cm across, whose fingertip and thumb joints the
+    tracker loses more often than the wrist)."""
+    rigid_speed_margin_m_s: float = 0.3
+    """Added to a rigid group's fastest measured speed for its unmeasured joints, m/s (the trunk is not
+    perfectly rigid: the shoulders shrug, the spine bends)."""
 
     def __post_init__(self) -> None:
         if not self.limbs:
@@ -78,6 +99,12 @@ class HumanConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.velocity_time_constant_s > 0 or not self.max_gap_s > 0:
             raise ValueError("velocity_time_constant_s and max_gap_s must be > 0")
+        if not self.rigid_speed_margin_m_s >= 0:
+            raise ValueError(f"rigid_speed_margin_m_s must be >= 0, got {self.rigid_speed_margin_m_s}")
+        for group in self.rigid_groups:
+            strangers = [j for j in group if j not in BODY_JOINTS]
+            if strangers:
+                raise ValueError(f"rigid group {group}: {strangers} are not body joints ({', '.join(BODY_JOINTS)})")
 
 
 @dataclass
@@ -95,16 +122,19 @@ class ForceConfig:
     """k_b, m: the distance at which F_vt reaches F_e; nearer than this the force stays at F_e (eq. 6
     itself would fall again below k_b, which a repulsive force must not)."""
     k_c: float = 2.0
-    """k_c: the steepness; 2 gives F_vt(0.3 m) = 70 N, F_vt(0.4 m) = 23 N, F_vt(0.5 m) = 8 N with the
-    defaults above."""
+    """k_c: the steepness; 2 gives F_vt(0.2 m) = 70 N, F_vt(0.25 m) = 34 N, F_vt(0.3 m) = 16 N,
+    F_vt(0.4 m) = 4.6 N with the defaults above."""
     warning_force_n: float = 35.0
-    """F_co at or above this is WARNING (a quarter of F_e: one link about 0.37 m from the worker)."""
+    """F_co at or above this is WARNING (a quarter of F_e: one contact region about 0.25 m from the worker)."""
     danger_force_n: float = 140.0
-    """F_co at or above this is DANGER at once (F_e: one link at k_b, or several links superposed)."""
+    """F_co at or above this is DANGER at once (F_e: one contact region at k_b, or several superposed)."""
     danger_after_s: float = 1.5
     """The duration criterion: WARNING held this long becomes DANGER (0: never)."""
     release_s: float = 0.2
     """A level holds until the force has stayed below its threshold this long (no chatter on noise)."""
+    contact_spacing_m: float = 0.2
+    """Bodies whose points closest to the worker lie within this of a nearer body's are one contact
+    region and count once in F_co (0: every body counts)."""
     warning_max_scale: float = 0.6
     """Speed scale at the WARNING threshold, falling linearly to 0 at ``danger_force_n``."""
 
@@ -115,6 +145,8 @@ class ForceConfig:
             raise ValueError(
                 f"need 0 < warning_force_n ({self.warning_force_n}) < danger_force_n ({self.danger_force_n})"
             )
+        if not self.contact_spacing_m >= 0:
+            raise ValueError(f"contact_spacing_m must be >= 0, got {self.contact_spacing_m}")
         if not (self.danger_after_s >= 0 and self.release_s >= 0 and 0 <= self.warning_max_scale <= 1):
             raise ValueError("danger_after_s and release_s must be >= 0, warning_max_scale in [0, 1]")
 
@@ -126,7 +158,8 @@ class SeparationConfig:
 
     human_speed_m_s: float | None = None
     """v_h: None measures it per human link from the skeleton (filtered joint velocities; an untracked
-    or not yet timed joint counts at ``default_human_speed_m_s``); a number uses that constant."""
+    or not yet timed joint counts at its rigid group's bound, ``HumanConfig.rigid_groups``, or else at
+    ``default_human_speed_m_s``); a number uses that constant."""
     default_human_speed_m_s: float = 1.6
     """The standard's human speed when it is not measured (ISO/TS 15066 5.5.4.2.3, after ISO 13855)."""
     reaction_time_s: float = 0.1
@@ -146,9 +179,12 @@ class SeparationConfig:
     """Z_r, m: the robot's position uncertainty; Baxter's 5 mm repeatability (HRC-IMC §2.1.1)."""
     slowdown_distance_m: float = 0.3
     """Beyond S_p the speed scale rises linearly from 0 to 1 over this distance (SLOW); further is GO."""
-    directional_speeds: bool = False
-    """False: v_h and v_r are speed magnitudes (conservative). True: only their components along the
-    line between the closest points, toward each other (the standard's definition)."""
+    directional_speeds: bool = True
+    """True (the standard's definition: "directed speed ... in the direction of" the other): v_h and v_r
+    are the components of the velocities along the line between the closest points, toward each other;
+    a limb moving away or across counts for what it closes in. A limb whose speed is not measured counts
+    at its assumed speed straight toward the robot. False: speed magnitudes, whatever their direction
+    (more conservative; the robot stops more often for motion that does not approach it)."""
 
     def __post_init__(self) -> None:
         if self.human_speed_m_s is not None and not self.human_speed_m_s >= 0:

@@ -37,7 +37,7 @@ from proto.robot import JointState
 from proto.safety import ArmSafety, Flag, SafetyLevel
 from proto.sensors import Skeleton
 from services.safety.config import Config
-from services.safety.force import LevelTracker, force_speed_scale, superposed_force, virtual_force
+from services.safety.force import LevelTracker, distinct_contacts, force_speed_scale, superposed_force, virtual_force
 from services.safety.geometry import capsule_pairs
 from services.safety.human import BadSkeleton, HumanShapes, HumanTracker, check_limbs
 from services.safety.robot import ArmShapes, RobotGeometry
@@ -200,6 +200,8 @@ class SafetyCore:
             radius_m=cat([x.radius_m for x in shapes]),
             va_m_s=cat([x.va_m_s for x in shapes]), vb_m_s=cat([x.vb_m_s for x in shapes]),
             speed_known_a=cat([x.speed_known_a for x in shapes]), speed_known_b=cat([x.speed_known_b for x in shapes]),
+            speed_bound_a_m_s=cat([x.speed_bound_a_m_s for x in shapes]),
+            speed_bound_b_m_s=cat([x.speed_bound_b_m_s for x in shapes]),
             tracked=cat([x.tracked for x in shapes]), time_s=newest,
         )  # fmt: skip
         return s, cat([np.full(len(x.limbs), now_s - x.time_s) for x in shapes])
@@ -265,8 +267,15 @@ class SafetyCore:
         if sep.human_speed_m_s is not None:
             human_speed = np.full(len(rows), sep.human_speed_m_s)
         else:
+            # A limb with an end whose speed is not measured moves as fast as its faster end may: the
+            # measured one's speed, the unmeasured one's rigid-group bound, or the standard's default.
+            default = sep.default_human_speed_m_s
+            end_a = np.where(human.speed_known_a, np.linalg.norm(human.va_m_s, axis=1),
+                             np.where(np.isnan(human.speed_bound_a_m_s), default, human.speed_bound_a_m_s))
+            end_b = np.where(human.speed_known_b, np.linalg.norm(human.vb_m_s, axis=1),
+                             np.where(np.isnan(human.speed_bound_b_m_s), default, human.speed_bound_b_m_s))
             known = human.speed_known_a & human.speed_known_b
-            human_speed = np.where(known, human_speed, sep.default_human_speed_m_s)
+            human_speed = np.where(known, human_speed, np.maximum(end_a, end_b))
         s_p = protective_distance(human_speed, robot_speed, sep, age_s).total_m
         margin = d_link - s_p
         critical = int(np.argmin(margin))
@@ -277,8 +286,9 @@ class SafetyCore:
         col_row = dist.argmin(axis=0)
         padded = np.append(col_min, np.inf)[robot.body_columns]  # the padding (-1) reads +inf
         pick = robot.body_columns[np.arange(len(padded)), np.argmin(padded, axis=1)]
-        body_force = virtual_force(col_min[pick], cfg.force)
-        f_co = float(np.linalg.norm(superposed_force(body_force, direction[col_row[pick], pick])))
+        counted = distinct_contacts(col_min[pick], r_point[col_row[pick], pick], cfg.force.contact_spacing_m)
+        body_force = virtual_force(col_min[pick][counted], cfg.force)
+        f_co = float(np.linalg.norm(superposed_force(body_force, direction[col_row[pick], pick][counted])))
         tracker = self.levels[arm]
         level = tracker.update(f_co, now_s) if update_level else SafetyLevel.DANGER
         force_scale = force_speed_scale(level, f_co, cfg.force)

@@ -10,7 +10,11 @@ paper exerts on the end-effector "after adjoint transformation". The adjoint car
 point to another without changing its force part (it adds only the moment r x F), so the force part of
 the superposed end-effector wrench is the vector sum of the bodies' forces: F_co = sum_k F_vt(d_k) n_k.
 Bodies are the arm's rigid bodies (one per arm joint; the gripper belongs to the wrist), not its
-collision primitives, so that F_co does not depend on how finely a URDF cuts a link into shapes.
+collision primitives, so that F_co does not depend on how finely a URDF cuts a link into shapes; and
+bodies whose closest points lie together (``ForceConfig.contact_spacing_m``) count once, by the nearest
+of them (``distinct_contacts``), so that F_co measures how many places of the arm the worker is near,
+not how many short links a robot has there. (Counted each, the four bodies at Baxter's wrist reach the
+danger force together with a hand 0.4 m away.)
 """
 
 from __future__ import annotations
@@ -32,6 +36,26 @@ def virtual_force(distance_m, config: ForceConfig) -> np.ndarray:
     d = np.asarray(distance_m, dtype=float)
     x = np.maximum(d - config.k_b_m, 0.0) / config.k_a_m
     return config.force_e_n / (1.0 + x ** (2.0 * config.k_c))
+
+
+def distinct_contacts(distances_m, points_m, spacing_m: float) -> np.ndarray:
+    """(k,) bool: the bodies that count in the superposition. Taken nearest first, a body counts unless
+    its closest point lies within ``spacing_m`` of the closest point of a body already counted: the
+    wrist, the gripper and the end of the forearm around one hand are one contact region, whose force is
+    that of its nearest body, not that force three times. 0 counts every body."""
+    d = np.asarray(distances_m, dtype=float)
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    keep = np.zeros(len(d), bool)
+    if spacing_m <= 0:
+        keep[:] = True
+        return keep
+    for k in np.argsort(d, kind="stable"):
+        if not np.isfinite(d[k]):
+            break
+        kept = pts[keep]
+        if len(kept) == 0 or float(np.min(np.linalg.norm(kept - pts[k], axis=1))) >= spacing_m:
+            keep[k] = True
+    return keep
 
 
 def superposed_force(forces_n, directions) -> np.ndarray:

@@ -9,7 +9,7 @@ Policies: a frame that is not in the world frame, lacks a limb joint, gives a li
 absurd coordinate, names a joint twice, or is not newer than the body's last frame is rejected
 (``BadSkeleton``) and changes nothing; joints no limb uses are not read. Untracked or low-confidence
 joints are used where the tracker puts them, their capsules inflated (``HumanConfig.untracked_*``), their
-speed unknown. Velocities are finite differences of successive frames, low-pass filtered; after a gap,
+speed unknown, or bounded by their rigid group's measured speed (``HumanConfig.rigid_groups``). Velocities are finite differences of successive frames, low-pass filtered; after a gap,
 or for a joint just seen again, the speed is unknown until two tracked frames follow each other.
 """
 
@@ -49,6 +49,10 @@ class HumanShapes:
     speed_known_a: np.ndarray
     """(n,) bool: whether ``va_m_s`` is measured; where not, a speed must be assumed."""
     speed_known_b: np.ndarray
+    speed_bound_a_m_s: np.ndarray
+    """(n,) where ``va_m_s`` is not measured, the most it can be from the end's rigid group (m/s), else NaN:
+    no bound, assume the standard's speed."""
+    speed_bound_b_m_s: np.ndarray
     tracked: np.ndarray
     """(n,) bool: both end joints tracked with enough confidence."""
     time_s: float
@@ -81,6 +85,8 @@ class HumanTracker:
         self._ib = np.array([index[limb.joint_b] for limb in config.limbs])
         self._radius = np.array([limb.radius_m for limb in config.limbs], dtype=float)
         self.limbs = tuple(limb.name for limb in config.limbs)
+        groups = ([index[j] for j in group if j in index] for group in config.rigid_groups)
+        self._groups = [np.array(g) for g in groups if g]
         n = len(names)
         self.time_s: float | None = None
         self.positions = np.zeros((n, 3))
@@ -144,11 +150,26 @@ class HumanTracker:
         grown = np.minimum(cfg.untracked_margin_m + cfg.untracked_growth_m_s * unseen_s, cfg.untracked_max_margin_m)
         return np.where(self.tracked, 0.0, grown)
 
+    def speed_bounds(self) -> np.ndarray:
+        """(n,) per joint whose speed is not measured, the fastest measured speed of its rigid group plus
+        the margin (m/s); NaN for measured joints and for joints with no measured group mate."""
+        out = np.full(len(self.joint_names), np.nan)
+        speed = np.linalg.norm(self.velocity, axis=1)
+        for members in self._groups:
+            measured = members[self.velocity_known[members]]
+            if measured.size == 0:
+                continue
+            bound = float(speed[measured].max()) + self.config.rigid_speed_margin_m_s
+            unmeasured = members[~self.velocity_known[members]]
+            out[unmeasured] = np.fmax(out[unmeasured], bound)
+        return out
+
     def shapes(self) -> HumanShapes:
         """The capsules at the last frame (call after at least one ``update``)."""
         if self.time_s is None:
             raise RuntimeError("no frame yet")
         m = self.margins()
+        bound = self.speed_bounds()
         ia, ib = self._ia, self._ib
         return HumanShapes(
             limbs=self.limbs,
@@ -159,6 +180,8 @@ class HumanTracker:
             vb_m_s=self.velocity[ib],
             speed_known_a=self.velocity_known[ia],
             speed_known_b=self.velocity_known[ib],
+            speed_bound_a_m_s=bound[ia],
+            speed_bound_b_m_s=bound[ib],
             tracked=self.tracked[ia] & self.tracked[ib],
             time_s=self.time_s,
         )

@@ -77,6 +77,10 @@ class CycleConfig:
     grip_force_n: float = 20.0
     gripper_settle_s: float = 0.6
     """Time given to the gripper to close or open before the cycle goes on."""
+    keep_away_m: float = 0.4
+    """New targets at least this far (horizontally) from the worker's wrists come first; nearer ones, the
+    farther the better (``strategy.choose_target``). The tracking and intent strategies pass the wrists;
+    detection ignores the worker."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
 
@@ -123,6 +127,7 @@ class ArmCycle:
     _after_avoid: bool = False
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
+    avoid_m: tuple[np.ndarray, ...] = ()
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -160,11 +165,15 @@ class ArmCycle:
         self._gripper_step = what
         self.wait_until_s = now_s + self.config.gripper_settle_s
 
+    def _choose(self, apples: Sequence[Apple], occupied: set[str], taken: set[int]) -> Apple | None:
+        return choose_target(self.layout, self.arm, apples, occupied=occupied, taken=taken, avoid_m=self.avoid_m,
+                             keep_away_m=self.config.keep_away_m)  # fmt: skip
+
     def _start_pick(self, apples: Sequence[Apple], occupied: set[str], taken: set[int], motion: Motion,
                     actions: list[Action]) -> None:  # fmt: skip
         self._after_avoid = False
         gave_up = {i for i, n in self._failures.items() if n >= self.config.max_plan_failures}
-        target = choose_target(self.layout, self.arm, apples, occupied=occupied, taken=taken | gave_up)
+        target = self._choose(apples, occupied, taken | gave_up)
         if target is None:
             if self.phase != Phase.HOME:
                 self._send(motion.home(self.arm), Phase.HOME, actions)
@@ -178,9 +187,11 @@ class ArmCycle:
 
     # --- the tick
     def tick(self, now_s: float, view: ArmView, apples: Sequence[Apple], occupied: set[str], taken: set[int],
-             motion: Motion) -> list[Action]:  # fmt: skip
-        """One decision; returns the actions to send now."""
+             motion: Motion, avoid_m: Sequence[np.ndarray] = ()) -> list[Action]:  # fmt: skip
+        """One decision; returns the actions to send now. ``avoid_m``: points (the worker's wrists, m) that
+        new targets keep away from (``CycleConfig.keep_away_m``)."""
         actions: list[Action] = []
+        self.avoid_m = tuple(avoid_m)
         if self.moving:
             if view.execution == ExecutionState.ABORTED:
                 # The arm refused the motion: give the pick up (opening the gripper) and start again.
@@ -218,7 +229,7 @@ class ArmCycle:
     def _correct(self, view: ArmView, apples, occupied, taken, motion: Motion, actions: list[Action]) -> None:
         """While moving toward a target that can still change: the strategy's flag."""
         open_phase = self.phase in (Phase.APPROACH, Phase.DESCEND)
-        alternative = choose_target(self.layout, self.arm, apples, occupied=occupied, taken=taken)
+        alternative = self._choose(apples, occupied, taken)
         flag = corrective_flag(self.layout, self.arm, target=self.target, target_phase_open=open_phase,
                                arm_in_area=view.arm_area, occupied=occupied, alternative=alternative)  # fmt: skip
         if flag is Flag.GO and self.phase == Phase.HOME and self.target is None and alternative is not None:

@@ -157,10 +157,11 @@ class Task(Service[Config]):
         for area in seen:
             self._occupied_at[area] = now
         occupied = {a for a, t in self._occupied_at.items() if now - t <= self.config.occupied_hold_s}
+        avoid = [] if self.config.strategy == "detection" else [h.wrist_m for h in hands.values() if h is not None]
         for arm, cycle in self.cycles.items():
             taken = {c.target.object_id for a, c in self.cycles.items() if a != arm and c.target is not None}
             before = (cycle.phase, cycle.flag, cycle.reason)
-            actions = cycle.tick(now, views[arm], apples, occupied, taken, self.motion)
+            actions = cycle.tick(now, views[arm], apples, occupied, taken, self.motion, avoid_m=avoid)
             if (cycle.phase, cycle.flag, cycle.reason) != before:
                 target = "" if cycle.target is None else f", target {cycle.target.object_id} in {self.layout.task_area_of(cycle.target.centre_m)}"
                 self.log.info("%s: phase %d, %s%s%s", arm, cycle.phase, cycle.flag, target, f" ({cycle.reason})" if cycle.reason else "")

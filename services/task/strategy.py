@@ -101,15 +101,25 @@ def area_of(layout: Layout, apple: Apple) -> str:
 
 
 def choose_target(layout: Layout, arm: str, apples: Sequence[Apple], *, occupied: set[str],
-                  taken: set[int]) -> Apple | None:  # fmt: skip
-    """The apple of the arm's areas, outside the occupied ones and not taken by the other arm, nearest
-    the arm's buffer (the shortest cycle); None when there is none."""
+                  taken: set[int], avoid_m: Sequence[np.ndarray] = (), keep_away_m: float = 0.0) -> Apple | None:  # fmt: skip
+    """The apple of the arm's areas, outside the occupied ones and not taken by the other arm; of those,
+    the ones at least ``keep_away_m`` (horizontally) from every point of ``avoid_m`` (the worker's
+    wrists) first, then the nearest the arm's buffer (the shortest cycle); None when there is none.
+    Nearer the worker than ``keep_away_m``, the farther from the worker the better: the separation
+    monitor stops an arm that works next to a hand."""
     mine = set(layout.arm_areas[arm])
     free = [a for a in apples if area_of(layout, a) in mine - occupied and a.object_id not in taken]
     if not free:
         return None
     buffer = np.mean(np.asarray(layout.robot_buffers[arm], float), axis=0)
-    return min(free, key=lambda a: (float(np.linalg.norm(a.centre_m[:2] - buffer[:2])), a.object_id))
+    hands = np.asarray([np.asarray(p, float)[:2] for p in avoid_m]).reshape(-1, 2)
+
+    def clearance(a: Apple) -> float:
+        if not len(hands) or keep_away_m <= 0:
+            return 0.0
+        return min(float(np.min(np.linalg.norm(hands - a.centre_m[:2], axis=1))), keep_away_m)
+
+    return min(free, key=lambda a: (-clearance(a), float(np.linalg.norm(a.centre_m[:2] - buffer[:2])), a.object_id))
 
 
 def corrective_flag(layout: Layout, arm: str, *, target: Apple | None, target_phase_open: bool,

@@ -37,6 +37,8 @@ CAMERA_READOUT_S = 1.0 / 60.0
 """A frame is rendered from the scene at its capture time and published this much later: the renderer
 works in its own threads meanwhile, in parallel with physics (a real RGB-D camera has tens of ms of
 latency too). The frame's ``capture_time_ns`` and ``sim_step`` are those of the rendered state."""
+WORKER_BUFFER_RADIUS_M = 0.12
+"""An apple resting this close (horizontally) to the worker's buffer point is in the worker's buffer."""
 CONTACT_GAP_S = 0.25  # a contact pair apart this long counts as a new collision when it touches again
 
 
@@ -76,6 +78,12 @@ class TwinCore:
         self.scene.set_timestep(self.dt_s)
         self.step_count = 0
         self.sim_time_ns = 0
+        self.wall_epoch_ns: int | None = None
+        """In real time: the wall-clock time (ns since the Unix epoch) at simulated time 0, kept by the
+        pacing loop, so that a message's ``capture_time_ns`` is when its state was current. The twin's loop
+        steps physics in bursts when the machine is busy, so the publish time, which the bus would stamp
+        otherwise, jitters by tens of ms against the 33 ms between tracker frames and makes speeds read
+        from successive frames several times too high. None (lockstep): the bus stamps, ``sim_step`` times."""
         self.arms = {side: ArmHardware(self.cell.articulation, self.cell.robot, side) for side in self.cell.robot.arms}
         self.robot_links = {link.entity.name for link in self.cell.articulation.links}
         self._rates = {
@@ -105,6 +113,7 @@ class TwinCore:
         self.worker_body: WorkerBody | None = None
         self.worker_state = None
         self.held: dict[str, int] = {}  # worker hand -> apple id
+        self.runs = 1  # the current run (10 apples); the next starts when the worker presses reset after it
         self._touching: dict[tuple[str, str], int] = {}  # contact pair -> last sim time seen (ns)
         if config.worker:
             self._add_worker()
@@ -112,6 +121,14 @@ class TwinCore:
     # --- the worker
     def participant(self) -> Participant:
         return population(self.config.participant_seed + 1, seed=0)[self.config.participant_seed]
+
+    def _robot_over_bench(self) -> np.ndarray:
+        """(M, 3) origins of the robot's links above the bench top and over its footprint, m."""
+        layout = self.cell.layout
+        p = np.array([link.entity.pose.p for link in self.cell.articulation.links], float)
+        (cx, cy), (sx, sy) = layout.bench_centre_xy_m, layout.bench_size_m[:2]
+        over = (np.abs(p[:, 0] - cx) <= sx / 2) & (np.abs(p[:, 1] - cy) <= sy / 2) & (p[:, 2] > layout.table_height_m)
+        return p[over]
 
     def _available_apples(self) -> dict[str, np.ndarray]:
         layout = self.cell.layout
@@ -140,6 +157,27 @@ class TwinCore:
         capacity = sum(len(ps) for ps in self.cell.layout.robot_buffers.values())
         return self.robot_buffer_count() >= capacity
 
+    def run_finished(self) -> bool:
+        """Every apple is in a buffer (the worker's or the robot's): none on the bench, in a hand or in a
+        gripper. The worker then presses reset and the next run starts (``_restart``)."""
+        layout = self.cell.layout
+        if not self.cell.objects or self.held:
+            return False
+        places = [np.asarray(p) for ps in layout.robot_buffers.values() for p in ps]
+        mine = np.asarray(layout.worker_buffer, float)
+        for obj in self.cell.objects.values():
+            p = np.asarray(obj.entity.pose.p, dtype=float)
+            resting = p[2] <= layout.table_height_m + 3 * obj.radius_m
+            in_robot_buffer = any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places)
+            in_worker_buffer = np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
+            if not (resting and (in_robot_buffer or in_worker_buffer)):
+                return False
+        return True
+
+    def reset_wanted(self) -> bool:
+        """The worker should press reset: the robot's buffers are full, or the run is over."""
+        return self.robot_buffers_full() or self.run_finished()
+
     def _add_worker(self) -> None:
         layout = self.cell.layout
         stand = (layout.worker_stand_xy_m[0], layout.worker_stand_xy_m[1], 0.0)
@@ -148,9 +186,10 @@ class TwinCore:
             buffer_position=layout.worker_buffer,
             reset_button_position=(layout.reset_button[0], layout.reset_button[1], layout.table_height_m + 0.03),
             apples=self._available_apples,
-            robot_buffers_full=self.robot_buffers_full,
+            robot_buffers_full=self.reset_wanted,
             table_height_m=layout.table_height_m,
             object_radius_m=next(iter(self.cell.objects.values())).radius_m if self.cell.objects else 0.035,
+            robot_points=self._robot_over_bench,
         )
         self.worker = Worker(self.participant(), view, seed=self.config.seed)
         self.worker_state = self.worker.state
@@ -179,10 +218,24 @@ class TwinCore:
                 body.set_linear_velocity([0.0, 0.0, 0.0])
             elif event.kind == "pressed_reset":
                 yield Out(topics.RESET, proto.ResetEvent(header=self._header(), reason="button"))
-                self._empty_robot_buffers()
+                self._restart() if self.run_finished() else self._empty_robot_buffers()
         for hand, oid in self.held.items():
             if hand in state.held:  # the apple travels in the hand until released
                 self._body(oid).set_kinematic_target(sapien.Pose(state.held[hand][1]))
+
+    def _restart(self) -> None:
+        """The next run: every apple back on the bench, at new random places in the collaborative areas
+        (HIP §IV.A: a run is 10 apples; the twin runs one after the other)."""
+        layout = self.cell.layout
+        areas = tuple(a.name for a in layout.collaborative_areas())
+        oids = sorted(self.cell.objects)
+        for oid, p in zip(oids, layout.random_points(areas, len(oids), self.rng), strict=True):
+            self.cell.objects[oid].entity.set_pose(sapien.Pose(p))
+            body = self._body(oid)
+            body.set_linear_velocity([0.0, 0.0, 0.0])
+            body.set_angular_velocity([0.0, 0.0, 0.0])
+        self.runs += 1
+        log.info("run %d: %d apples back on the bench", self.runs, len(oids))
 
     def _empty_robot_buffers(self) -> None:
         """What the worker does before pressing reset in the paper: puts the robot's apples back."""
@@ -211,7 +264,10 @@ class TwinCore:
 
     # --- stepping
     def _header(self, frame_id: str = "world") -> Header:
-        return Header(frame_id=frame_id, sim_step=self.step_count, capture_time_ns=0)
+        epoch = self.wall_epoch_ns
+        # Never in the future: the pacing loop runs up to a few ms ahead of the wall clock.
+        stamp = 0 if epoch is None else min(epoch + self.sim_time_ns, time.time_ns())
+        return Header(frame_id=frame_id, sim_step=self.step_count, capture_time_ns=stamp)
 
     def _collisions(self) -> Iterator[Out]:
         for contact in self.scene.get_contacts():
@@ -259,7 +315,8 @@ class TwinCore:
         self.scene.update_render()
         self.camera.start()
         header = self._header(f"{self.config.camera.camera_id}_optical")
-        header.capture_time_ns = time.time_ns()  # when the rendered state was current, not when published
+        if not header.capture_time_ns:  # lockstep: when the rendered state was current, not when published
+            header.capture_time_ns = time.time_ns()
         self._pending_frame = (header, self.sim_time_ns)
 
     def close(self) -> None:

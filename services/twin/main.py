@@ -17,7 +17,13 @@ from services.twin.config import PORTS, Config
 from services.twin.core import TwinCore
 from twin.hardware import CommandError
 
+MAX_LAG_S = 0.05
+"""In real time, the simulation may fall this far behind the wall clock and catch up; further behind (the
+machine is busy), it slips instead: simulated time goes on from now, so that what the twin publishes is
+never stamped older than this, and consumers' deadlines (safety's 0.1-0.2 s) judge the bus, not the
+machine's load. Slips are counted and reported in the health message."""
 BEHIND_WARNING_S = 0.5
+"""Once this much time has slipped in all, the twin warns (once) that it runs slower than real time."""
 RETICK_S = 0.5
 
 
@@ -37,6 +43,8 @@ class Twin(Service[Config]):
             self.detail = f"{self.config.scene} with {self.config.robot}"
         self.log.info("scene %s, robot %s, participant %d, rendering %s",
                       self.config.scene, self.config.robot, self.config.participant_seed, self.core.rendering)  # fmt: skip
+        self._base_detail = self.detail
+        self.slipped_s, self.slips = 0.0, 0
         self._publishers: dict[tuple[str, str | None], object] = {}
         self._commands: collections.deque[proto.Message] = collections.deque(maxlen=1024)
         self._answered: dict[str, int] = {}
@@ -134,6 +142,7 @@ class Twin(Service[Config]):
         core = self.core
         t0 = time.monotonic()
         sim0 = core.sim_time_ns
+        core.wall_epoch_ns = time.time_ns() - sim0
         warned = False
         while not self.stop.is_set():
             self._apply_commands()
@@ -142,11 +151,15 @@ class Twin(Service[Config]):
             ahead_s = (core.sim_time_ns - sim0) / 1e9 - (time.monotonic() - t0)
             if ahead_s > 0.002:
                 self.stop.wait(ahead_s)
-            elif ahead_s < -BEHIND_WARNING_S:
-                if not warned:
-                    self.log.warning("the simulation runs slower than real time (%.1f s behind): catching up", -ahead_s)
+            elif ahead_s < -MAX_LAG_S:
+                self.slipped_s += -ahead_s
+                self.slips += 1
+                self.detail = f"{self._base_detail}; {self.slipped_s:.1f} s behind real time in {self.slips} slips"
+                if not warned and self.slipped_s > BEHIND_WARNING_S:
+                    self.log.warning("the simulation runs slower than real time: %.1f s slipped so far", self.slipped_s)
                     warned = True
-                t0 = time.monotonic() - (core.sim_time_ns - sim0) / 1e9  # don't try to catch up forever
+                t0 = time.monotonic() - (core.sim_time_ns - sim0) / 1e9  # go on from now: no catching up
+                core.wall_epoch_ns = time.time_ns() - core.sim_time_ns
 
 
 def main(argv: list[str] | None = None) -> int:

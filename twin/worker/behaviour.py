@@ -99,6 +99,15 @@ class LayoutView:
     """Radius of an apple, m."""
     release_height_m: float = 0.05
     """How far above the buffer position the apple's centre is when the hand lets it go, m."""
+    robot_points: Callable[[], np.ndarray] | None = None
+    """Points on the robot over the bench now ((M, 3), m), read when the worker chooses an apple; None:
+    no robot to keep clear of (``Participant.robot_clearance_m``)."""
+
+    def robot_now(self) -> np.ndarray:
+        """The robot's points over the bench now, (M, 3) (empty without a robot)."""
+        if self.robot_points is None:
+            return np.zeros((0, 3))
+        return np.asarray(self.robot_points(), float).reshape(-1, 3)
 
     def current_apples(self) -> dict[str, np.ndarray]:
         """The available apples now, as {id: centre (3,)}."""
@@ -507,7 +516,11 @@ class Worker:
         claimed = set().union(*(self._claimed(s) for s in SIDES))
         free = self._carriers(free)
         reach = {i: [s for s in free if self.can_reach(s, apples[i])] for i in sorted(apples) if i not in claimed}
-        ids = [i for i, hs in reach.items() if hs]
+        robot = self.layout.robot_now()
+        if len(robot):
+            ids = [i for i, hs in reach.items() if hs and self._clear_of_robot(apples[i], hs, robot)]
+        else:
+            ids = [i for i, hs in reach.items() if hs]
         if not ids:
             return None
         policy = int(self.rng.choice(3, p=np.asarray(p.target_policy_weights, float)))
@@ -532,6 +545,17 @@ class Worker:
             if s in reach[apple]:
                 return s, apple
         return None
+
+    def _clear_of_robot(self, apple: np.ndarray, hands: list[str], robot: np.ndarray) -> bool:
+        """No robot point within the clearance (horizontally) of the apple or of the line to it from the
+        nearer of the hands that could take it."""
+        clearance = self.participant.robot_clearance_m
+        start = min((self.held_position(s) for s in hands), key=lambda q: float(np.linalg.norm(q - apple)))
+        a, b = start[:2], np.asarray(apple, float)[:2]
+        ab = b - a
+        s = np.clip((robot[:, :2] - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        gap = np.linalg.norm(robot[:, :2] - (a + s[:, None] * ab), axis=1)
+        return bool(gap.min() >= clearance)
 
     def _press_hand(self) -> str | None:
         """The hand to press the reset button with now, or None to wait: the hand nearer the button that

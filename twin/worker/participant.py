@@ -19,7 +19,7 @@ Splitting people between training and evaluation: participants of ``population(n
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import numpy as np
@@ -104,6 +104,10 @@ class Participant:
     """Swivel of the elbow about the shoulder-wrist axis, away from straight down toward the outside, rad."""
     max_trunk_lean_rad: float = 0.80
     """Largest forward lean of the trunk about the hips when reaching far, rad."""
+    robot_clearance_m: float = 0.15
+    """The worker does not start a reach for an apple that the robot is over, or past the robot: no part
+    of the robot within this horizontal distance of the apple or of the straight line to it from the hand,
+    m (people leave a robot's working point alone; the robot moving into them is what they do not foresee)."""
     upper_arm_m: float | None = None
     """Shoulder to elbow, m (default 0.186 H)."""
     forearm_m: float | None = None
@@ -192,7 +196,7 @@ class Participant:
         # worker): about 45 degrees at 1.75 m, a few degrees more for every 10 cm of height.
         lean = float(np.clip(rng.normal(0.80, 0.08) + 0.8 * (h - 1.75), 0.55, 1.1))
         min_dur = float(np.clip(rng.normal(0.35, 0.04), 0.25, 0.5))
-        return cls(
+        person = cls(
             seed=int(seed),
             body_height_m=h,
             preferred_hand=preferred,
@@ -218,6 +222,8 @@ class Participant:
             shoulder_height_m=jitter(SHOULDER_HEIGHT_RATIO, 0.01),
             hip_height_m=jitter(HIP_HEIGHT_RATIO, 0.015),
         )
+        # Drawn last, so that the traits above are those of earlier versions for the same seed.
+        return replace(person, robot_clearance_m=float(rng.uniform(0.10, 0.20)))
 
     def as_dict(self) -> dict[str, object]:
         """The participant's fields as plain data (for run records)."""

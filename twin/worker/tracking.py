@@ -17,9 +17,14 @@ The model, per joint j and axis:
   for indoor mapping applications", Sensors 12(2), 2012). The constants are modelling assumptions,
   exposed in ``TrackingNoiseParams``. Extremities are noisier (hands, thumbs, hand tips, feet) than the
   trunk (``joint_scale``).
-* Temporal jitter: the noise is an AR(1) process, ``n_t = rho n_{t-1} + sqrt(1 - rho^2) xi_t`` with
-  ``rho = exp(-dt / correlation_time_s)`` and unit-variance ``xi``, scaled by sigma_j(d): the stationary
-  standard deviation is exactly sigma_j(d) whatever dt, and consecutive frames are correlated.
+* Two components, each an AR(1) process ``n_t = rho n_{t-1} + sqrt(1 - rho^2) xi_t`` with
+  ``rho = exp(-dt / tau)`` and unit-variance ``xi``, scaled by the depth law above: an offset of
+  ``sigma_ref_m`` that drifts slowly (``correlation_time_s``, 0.5 s: the skeleton fit's error depends on
+  the pose, so it changes as the body moves, not from frame to frame) and a fast jitter of ``jitter_ref_m``
+  (``jitter_correlation_time_s``, nearly white at 30 Hz). The stationary standard deviation is the
+  root-sum-square of the two whatever dt. The split matters to anything that differentiates positions:
+  a standing worker's joints read at a few tenths of a m/s, as a Kinect's do, not at 1 m/s, which one
+  3 cm white-ish noise would give at the cell's 2.2 m.
 * Dropouts: a tracked joint starts a dropout with probability ``1 - exp(-dropout_rate_hz dt)`` a frame,
   lasting an exponential time of mean ``dropout_mean_s``.
 * Occluded (mask) or dropped-out joints are reported with ``tracked=False``, ``confidence`` =
@@ -46,13 +51,17 @@ class TrackingNoiseParams:
     """Constants of the tracking noise model (metres, seconds)."""
 
     sigma_ref_m: float = 0.015
-    """Per-axis noise standard deviation of a trunk joint at ``ref_depth_m``, m."""
+    """Per-axis standard deviation of a trunk joint's slowly drifting offset at ``ref_depth_m``, m."""
     ref_depth_m: float = 1.5
     depth_exponent: float = 2.0
     min_depth_m: float = 0.5
     """Depths are clamped below at this (Kinect V2 range starts at 0.5 m)."""
-    correlation_time_s: float = 0.1
-    """Time constant of the AR(1) jitter, s."""
+    correlation_time_s: float = 0.5
+    """Time constant of the slowly drifting offset (AR(1)), s."""
+    jitter_ref_m: float = 0.003
+    """Per-axis standard deviation of the fast jitter of a trunk joint at ``ref_depth_m``, m."""
+    jitter_correlation_time_s: float = 0.02
+    """Time constant of the fast jitter (AR(1)), s."""
     dropout_rate_hz: float = 0.05
     """Rate at which a tracked joint drops out, per joint, per second."""
     dropout_mean_s: float = 0.2
@@ -113,7 +122,8 @@ class TrackingNoise:
         self.rng = np.random.default_rng(seed)
         n = len(self.names)
         self._scale = np.array([joint_scale(x) for x in self.names])
-        self._ar = self.rng.standard_normal((n, 3))  # start in the stationary distribution
+        self._ar = self.rng.standard_normal((n, 3))  # the offset, started in its stationary distribution
+        self._jitter = self.rng.standard_normal((n, 3))  # the jitter, likewise
         self._dropout_left = np.zeros(n)
         self._anchor: np.ndarray | None = None  # smoothed tracked reports, advanced while inferred
         self._vel = np.zeros((n, 3))  # smoothed velocity of the reports
@@ -126,10 +136,15 @@ class TrackingNoise:
         d = rel @ self.camera_forward if self.camera_forward is not None else np.linalg.norm(rel, axis=-1)
         return np.maximum(d, self.params.min_depth_m)
 
-    def sigma(self, positions: np.ndarray) -> np.ndarray:
-        """(N,) per-axis noise standard deviation of tracked joints at these positions, m."""
+    def _depth_law(self, positions: np.ndarray) -> np.ndarray:
         pr = self.params
-        return self._scale * pr.sigma_ref_m * (self.depth(positions) / pr.ref_depth_m) ** pr.depth_exponent
+        return self._scale * (self.depth(positions) / pr.ref_depth_m) ** pr.depth_exponent
+
+    def sigma(self, positions: np.ndarray) -> np.ndarray:
+        """(N,) per-axis noise standard deviation of tracked joints at these positions (offset and jitter
+        together), m."""
+        pr = self.params
+        return self._depth_law(positions) * float(np.hypot(pr.sigma_ref_m, pr.jitter_ref_m))
 
     def observe(self, true_positions, dt: float, occluded=None) -> TrackedBody:
         """The tracker's report of one frame; ``dt`` is the time since the previous frame (s)."""
@@ -144,8 +159,11 @@ class TrackingNoise:
         # Jitter.
         rho = float(np.exp(-dt / pr.correlation_time_s))
         self._ar = rho * self._ar + np.sqrt(1.0 - rho * rho) * self.rng.standard_normal((n, 3))
-        sig = self.sigma(x)
-        noisy = x + self._ar * sig[:, None]
+        rho_j = float(np.exp(-dt / pr.jitter_correlation_time_s))
+        self._jitter = rho_j * self._jitter + np.sqrt(1.0 - rho_j * rho_j) * self.rng.standard_normal((n, 3))
+        law = self._depth_law(x)[:, None]
+        noise = law * (pr.sigma_ref_m * self._ar + pr.jitter_ref_m * self._jitter)
+        noisy = x + noise
         # Dropouts.
         self._dropout_left = np.maximum(self._dropout_left - dt, 0.0)
         start = (self._dropout_left <= 0) & (self.rng.random(n) < 1.0 - np.exp(-pr.dropout_rate_hz * dt))
@@ -165,7 +183,7 @@ class TrackingNoise:
             self._anchor[inferred] += self._vel[inferred] * dt
             self._vel[inferred] *= decay
             out = noisy.copy()
-            out[inferred] = self._anchor[inferred] + pr.inferred_noise_factor * self._ar[inferred] * sig[inferred, None]
+            out[inferred] = self._anchor[inferred] + pr.inferred_noise_factor * noise[inferred]
         if self._prev_out is not None:
             # While tracked, the anchor follows the reports smoothed (a tracker's filtered estimate), and
             # its velocity is the smoothed rate of change of that estimate.

@@ -137,20 +137,29 @@ def test_slow_then_stop_as_a_hand_reaches_for_the_left_gripper(robot, grippers):
 
 def test_stop_inside_the_protective_distance_of_a_body_walking_in(robot):
     """Every joint moves at 0.6 m/s toward the robot: S_p = 0.6 (T_r + T_s) + Z_d + Z_r = 0.235 m (robot
-    at rest, the skeleton judged at its own time) for every link, and STOP comes exactly inside it."""
-    cfg = Config()
+    at rest, the skeleton judged at its own time) for every link, and STOP comes exactly inside it. Speeds
+    as magnitudes here; the default, directional, counts what closes in (checked at the end)."""
+    cfg = Config(separation=SeparationConfig(directional_speeds=False))
     core = SafetyCore(cfg, robot)
+    directional = SafetyCore(Config(), robot)
     body = standing_joints((0.45, -2.0))
     t = still(core, body)
+    still(directional, body)
+    closing = []
     seen = set()
     for k in range(1, 100):
         t += DT
         moved = {n: p + np.array([0.0, 0.02 * k, 0.0]) for n, p in body.items()}
         feed(core, moved, t)
+        feed(directional, moved, t)
         v = verdicts(core, t)["left"]
         if k < 30:
             continue  # the velocity filter settles (time constant 0.1 s)
         assert v.human_speed_m_s == pytest.approx(0.6, rel=1e-3)
+        w = verdicts(directional, t)["left"]  # the component along the line to the robot: no more
+        assert 0.0 <= w.human_speed_m_s <= 0.6 + 1e-6
+        assert w.protective_distance_m == pytest.approx(w.human_speed_m_s * 0.3 + 0.055, rel=1e-6)
+        closing.append(w.human_speed_m_s)
         assert v.protective_distance_m == pytest.approx(0.6 * 0.3 + 0.05 + 0.005, rel=1e-3)
         inside = v.min_distance_m <= v.protective_distance_m
         assert (v.flag is Flag.STOP) == (inside or v.level is SafetyLevel.DANGER)
@@ -158,10 +167,11 @@ def test_stop_inside_the_protective_distance_of_a_body_walking_in(robot):
             assert "inside the protective distance" in v.reason
         seen.add(v.flag)
     assert seen == {Flag.GO, Flag.SLOW, Flag.STOP}
+    assert min(closing) < 0.5  # the links' lines to the robot are not all along the walk
 
 
 def test_the_robots_own_speed_widens_the_protective_distance(robot):
-    core = SafetyCore(Config(), robot)
+    core = SafetyCore(Config(separation=SeparationConfig(directional_speeds=False)), robot)
     t = still(core, standing_joints((0.4, -1.2)))
     qd = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     qd[0] = 1.0  # s0 turns the whole left arm about a vertical axis
@@ -315,6 +325,62 @@ def test_untracked_joints_count_with_a_growing_radius_and_the_standards_speed(ro
     assert tracked - d3 == pytest.approx(0.05 + 3 * DT, abs=1e-9)
     assert tracked - d30 == pytest.approx(0.2, abs=1e-9)
     assert v1.human_speed_m_s == pytest.approx(1.6)  # an untracked joint's speed is unknown
+
+
+def test_an_untracked_joint_moves_no_faster_than_its_rigid_group(robot, grippers):
+    body = reaching(standing_joints((0.4, -1.4)), grippers["left"] + np.array([0.0, -0.6, 0.0]))
+    core = SafetyCore(Config(), robot)
+    t = still(core, body)
+    # The fingertip and thumb are hidden, the wrist seen (still): the hand moves at most as the wrist
+    # does plus the margin, 0.3 m/s, not at the standard's 1.6 m/s.
+    for _ in range(3):
+        t += DT
+        feed(core, body, t, untracked=("hand_tip_left", "thumb_left"))
+    v = verdicts(core, t)["left"]
+    assert v.closest_human_link in ("hand_left", "thumb_left")
+    assert v.human_speed_m_s == pytest.approx(Config().human.rigid_speed_margin_m_s)
+    # Without the groups, the same frames count at 1.6 m/s and the protective distance grows by
+    # (1.6 - 0.3) m/s x (T_r + T_s).
+    plain = SafetyCore(Config(human=HumanConfig(rigid_groups=[])), robot)
+    t = still(plain, body)
+    for _ in range(3):
+        t += DT
+        feed(plain, body, t, untracked=("hand_tip_left", "thumb_left"))
+    w = verdicts(plain, t)["left"]
+    sep = Config().separation
+    assert w.human_speed_m_s == pytest.approx(1.6)
+    assert w.protective_distance_m - v.protective_distance_m == pytest.approx(
+        1.3 * (sep.reaction_time_s + sep.stopping_time_s), abs=1e-6)
+
+
+def test_the_rigid_group_bound_follows_the_fastest_measured_member():
+    from services.safety.human import HumanTracker
+
+    tracker = HumanTracker(HumanConfig())
+    joints = standing_joints((0.0, -1.0))
+    hidden = ("spine_shoulder", "thumb_right")
+    velocity = {n: np.zeros(3) for n in joints}
+    for n in ("head", "neck", "shoulder_left", "shoulder_right", "spine_base"):
+        velocity[n] = np.array([0.4, 0.0, 0.0])  # the trunk sways at 0.4 m/s
+    velocity["head"] = np.array([0.6, 0.0, 0.0])  # the head, furthest from the hips, at 0.6 m/s
+    for n in ("wrist_right", "hand_right", "hand_tip_right", "thumb_right"):
+        velocity[n] = np.array([0.0, 1.0, 0.0])  # the right hand reaches at 1 m/s
+    for k in range(6):
+        frame = {n: p + k * DT * velocity[n] for n, p in joints.items()}
+        tracker.update(skeleton(frame, untracked=hidden), k * DT)
+    bound = dict(zip(tracker.joint_names, tracker.speed_bounds(), strict=True))
+    margin = HumanConfig().rigid_speed_margin_m_s
+    assert bound["spine_shoulder"] == pytest.approx(0.6 + margin, abs=1e-6)
+    assert bound["thumb_right"] == pytest.approx(1.0 + margin, abs=1e-6)
+    assert np.isnan(bound["head"]) and np.isnan(bound["wrist_right"])  # measured: no bound needed
+    # A group with nothing measured has no bound: the standard's speed applies.
+    lost = HumanTracker(HumanConfig())
+    trunk = ("spine_base", "spine_shoulder", "neck", "head", "shoulder_left", "shoulder_right")
+    for k in range(3):
+        lost.update(skeleton(joints, untracked=trunk), k * DT)
+    assert np.isnan(lost.speed_bounds()[[lost.joint_names.index(n) for n in trunk]]).all()
+    with pytest.raises(ValueError, match="not body joints"):
+        HumanConfig(rigid_groups=[["head", "nose"]])
 
 
 def test_a_stale_body_leaves_when_another_is_fresh(robot, grippers):

@@ -8,7 +8,7 @@ import pytest
 
 from proto.safety import SafetyLevel
 from services.safety.config import ForceConfig
-from services.safety.force import LevelTracker, force_speed_scale, superposed_force, virtual_force
+from services.safety.force import LevelTracker, distinct_contacts, force_speed_scale, superposed_force, virtual_force
 
 # F_e = 100 N, k_a = 0.2 m, k_b = 0.1 m, k_c = 1: F_vt = 100 / (1 + ((d - 0.1) / 0.2)^2).
 PAPER_FORM = ForceConfig(force_e_n=100.0, k_a_m=0.2, k_b_m=0.1, k_c=1.0, warning_force_n=30.0, danger_force_n=80.0)
@@ -47,6 +47,18 @@ def test_the_superposed_force_is_the_vector_sum_of_the_links_forces():
     # Perpendicular pushes: 3-4-5.
     assert np.linalg.norm(superposed_force([3.0, 4.0], [[1, 0, 0], [0, 1, 0]])) == pytest.approx(5.0)
     np.testing.assert_allclose(superposed_force([], np.zeros((0, 3))), [0, 0, 0])
+
+
+def test_bodies_close_together_are_one_contact_region():
+    # Wrist, gripper and forearm end within a few cm of each other count once, by the nearest; the
+    # elbow, 0.3 m up the arm, is another region.
+    d = [0.12, 0.10, 0.11, 0.25]
+    points = [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.3]]
+    assert distinct_contacts(d, points, 0.2).tolist() == [False, True, False, True]
+    assert distinct_contacts(d, points, 0.0).all()
+    assert not distinct_contacts([np.inf, np.inf], [[0, 0, 0], [1, 0, 0]], 0.2).any()
+    with pytest.raises(ValueError, match="contact_spacing_m"):
+        ForceConfig(contact_spacing_m=-0.1)
 
 
 def test_levels_rise_at_once_and_fall_after_the_release_time():

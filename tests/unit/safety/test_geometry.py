@@ -238,7 +238,7 @@ def test_a_mesh_link_is_measured_as_its_convex_hull(tmp_path):
     """A one-joint arm whose link is a mesh box 0.4 x 0.2 x 0.2 m: the core measures the worker's hand
     against its convex hull (coal), at the analytic box distance, and reports that link."""
     from proto import Flag, Header, JointState, Skeleton, SkeletonJoint
-    from services.safety.config import Config, HumanConfig, LimbCapsule
+    from services.safety.config import Config, HumanConfig, LimbCapsule, SeparationConfig
     from services.safety.core import SafetyCore
 
     _box_stl(tmp_path / "box.stl", (0.2, 0.1, 0.1))
@@ -255,7 +255,8 @@ def test_a_mesh_link_is_measured_as_its_convex_hull(tmp_path):
     shapes = geometry.shapes("left")
     assert shapes.links == () and [h.link for h in shapes.hulls] == ["beam"]
     hand = [LimbCapsule("hand_left", "wrist_left", "hand_tip_left", 0.02)]
-    core = SafetyCore(Config(arms=["left"], human=HumanConfig(limbs=hand)), geometry)
+    core = SafetyCore(Config(arms=["left"], human=HumanConfig(limbs=hand),
+                             separation=SeparationConfig(directional_speeds=False)), geometry)  # fmt: skip
     # The hand hangs above the beam's far end, its tip 0.27 m above the top face (z = 0.1).
     joints = [SkeletonJoint(name="wrist_left", xyz_m=(0.45, 0.0, 0.55)),
               SkeletonJoint(name="hand_tip_left", xyz_m=(0.45, 0.0, 0.37))]  # fmt: skip

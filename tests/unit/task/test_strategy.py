@@ -57,6 +57,18 @@ def test_targets_come_from_the_arm_s_free_areas_nearest_its_buffer():
     assert all(choose_target(L, a, APPLES, occupied=set(), taken=set()).object_id != 5 for a in ("left", "right"))
 
 
+def test_targets_away_from_the_worker_s_wrists_come_first():
+    # A wrist 0.1 m from apple 1 (nearest the buffer): apple 2, 0.3 m away, is farther from it.
+    wrist = [np.array([0.40, -0.05, Z])]
+    kw = {"occupied": set(), "taken": set(), "avoid_m": wrist}
+    assert choose_target(L, "left", APPLES, keep_away_m=0.4, **kw).object_id == 2
+    # Beyond the keep-away distance the wrist no longer matters: nearest the buffer again.
+    assert choose_target(L, "left", APPLES, keep_away_m=0.05, **kw).object_id == 1
+    assert choose_target(L, "left", APPLES, keep_away_m=0.0, **kw).object_id == 1
+    far = [np.array([-0.45, -0.3, Z])]
+    assert choose_target(L, "left", APPLES, occupied=set(), taken=set(), avoid_m=far, keep_away_m=0.4).object_id == 1
+
+
 def test_flags_correct_a_target_in_an_occupied_area():
     t, alt = APPLES[0], APPLES[1]
     common = {"target": t, "target_phase_open": True, "alternative": alt}

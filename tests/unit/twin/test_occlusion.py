@@ -46,14 +46,21 @@ def test_a_box_between_the_camera_and_a_joint_hides_only_that_joint():
     assert hidden.tolist() == [False, True]
 
 
-def test_another_part_of_the_worker_hides_a_joint_behind_it():
-    capsules = [CHEST, FOREARM]
+def test_another_part_of_the_worker_hides_a_joint_behind_it_only_when_it_covers_it():
+    hand = _capsule("hand", (-0.03, -0.3, 1.4), (0.03, -0.3, 1.4), 0.04)  # in front of the chest
+    capsules = [CHEST, FOREARM, hand]
     scene = _scene_with(capsules)
-    # The chest joint seen from a camera straight in front, with the forearm across the line of sight.
-    eye = (0.0, 1.0, 1.4)
-    joints = np.array([[0, -0.5, 1.4], [0.0, -0.2, 1.4]])  # chest centre; a point on the forearm
+    eye = (0.0, 1.0, 1.4)  # straight in front, the forearm across the line of sight
+    # The chest joint: the forearm (8 cm thick) crosses a chest 30 cm across, which stays in view. The
+    # hand's joint: the forearm covers that hand (8 cm across) from the camera. A point on the forearm.
+    joints = np.array([[0, -0.5, 1.35], [0.0, -0.3, 1.4], [0.0, -0.2, 1.4]])
     hidden = occluded_joints(scene.physx_system, eye, joints, capsules)
-    assert hidden.tolist() == [True, False]
+    assert hidden.tolist() == [False, True, False]
+    # A thin bar (2 cm) across the hand, like a gripper finger, leaves it in view.
+    scene = _scene_with([CHEST, hand])
+    add_box(scene, "finger", (0.2, 0.01, 0.01), sapien.Pose([0.0, -0.2, 1.4]), color=(1, 1, 1, 1), render=False)
+    assert _blocked_centre(scene, eye, joints[1], [CHEST, hand])  # the finger is on the line of sight
+    assert not occluded_joints(scene.physx_system, eye, joints[1:2], [CHEST, hand]).any()
 
 
 def test_in_the_default_cell_the_bench_hides_the_legs_and_the_head_is_seen():
@@ -77,6 +84,13 @@ def test_the_skeleton_stream_reports_hidden_joints_as_inferred():
     by_name = [{j.name: j for j in s.joints} for s in skeletons]
     assert all(not j["knee_left"].tracked and j["knee_left"].confidence < 1.0 for j in by_name)
     assert sum(j["head"].tracked for j in by_name) >= len(by_name) - 2  # dropouts are rare
+
+
+def _blocked_centre(scene, eye, joint, capsules) -> bool:
+    from twin.occlusion import _blocked, holders
+
+    own = holders(np.asarray(joint, float).reshape(1, 3), capsules)[0]
+    return _blocked(scene.physx_system, np.asarray(eye, float), np.asarray(joint, float), own, "worker/", 0.02)
 
 
 def state_index(name: str) -> int:

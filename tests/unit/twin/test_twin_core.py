@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sapien
 
 import proto
 from proto import topics
@@ -110,3 +111,35 @@ def test_closing_the_core_waits_for_a_frame_in_flight():
     core.close()
     assert core._pending_frame is None
     core.close()  # closing twice is harmless
+
+
+def test_in_real_time_messages_are_stamped_with_the_simulated_clock():
+    core = _core(worker=True)
+    skeletons = [o.msg for _ in range(120) for o in core.step() if o.stream is topics.SKELETON]
+    assert skeletons and all(m.header.capture_time_ns == 0 for m in skeletons)  # lockstep: the bus stamps
+    import time
+
+    core.wall_epoch_ns = time.time_ns() - core.sim_time_ns - 10_000_000_000  # simulated time 10 s behind
+    stamped = [(o.msg, core.sim_time_ns) for _ in range(120) for o in core.step() if o.stream is topics.SKELETON]
+    # Each frame carries the wall time at which its simulated state was current: 1/30 s apart exactly,
+    # whatever the loop's jitter; never in the future.
+    stamps = np.array([m.header.capture_time_ns for m, _ in stamped])
+    np.testing.assert_allclose(np.diff(stamps) / 1e9, 1 / 30, atol=1.5 / core.config.physics_hz)
+    assert np.all(stamps - core.wall_epoch_ns == [t for _, t in stamped])
+    assert stamps[-1] <= time.time_ns()
+
+
+def test_when_every_apple_is_in_a_buffer_a_reset_press_starts_the_next_run():
+    core = _core(worker=False)
+    layout = core.cell.layout
+    oids = sorted(core.cell.objects)
+    assert not core.run_finished() and not core.reset_wanted()
+    places = [p for ps in layout.robot_buffers.values() for p in ps]
+    for k, oid in enumerate(oids):  # two in the robot's buffers, the rest in the worker's
+        p = places[k] if k < 2 else layout.worker_buffer
+        core.cell.objects[oid].entity.set_pose(sapien.Pose([p[0], p[1], layout.table_height_m + 0.02]))
+    assert core.run_finished() and core.reset_wanted()
+    core._restart()
+    assert core.runs == 2 and not core.run_finished()
+    on_bench = [np.asarray(core.cell.objects[o].entity.pose.p) for o in oids]
+    assert all(any(a.contains_xy(p[0], p[1]) for a in layout.collaborative_areas()) for p in on_bench)

@@ -390,6 +390,30 @@ def test_a_target_taken_by_the_robot_makes_the_worker_retarget():
     assert switch[0].t_s - t_taken >= p.reaction_time_s
 
 
+def test_the_worker_leaves_alone_an_apple_the_robot_is_over():
+    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
+    grid = apple_grid()
+    first, second = "apple_2", "apple_7"  # two apples in the middle, one behind the other
+    robot = np.array([[grid[first][0] + 0.05, grid[first][1], TABLE_M + 0.15]])  # a gripper above the first
+    view = layout(apples={first: grid[first], "apple_0": grid["apple_0"]}, robot_points=lambda: robot)
+    worker = Worker(p, view, seed=0)
+    reached = []
+    while worker.t < 3.0:
+        reached += [e.object_id for e in worker.step(DT).events if e.kind == "reach_started"]
+    assert reached and first not in reached  # the other apple, not the one under the robot
+    # Nor past the robot: an apple whose straight line from the hand runs under the gripper.
+    view = layout(apples={second: grid[second]}, robot_points=lambda: np.array([[grid[second][0], -0.24, TABLE_M + 0.1]]))
+    worker = Worker(p, view, seed=0)
+    while worker.t < 3.0:
+        assert not [e for e in worker.step(DT).events if e.kind == "reach_started"]
+    # The robot gone, the worker takes it.
+    view.robot_points = None
+    while worker.t < 6.0:
+        reached += [e.object_id for e in worker.step(DT).events if e.kind == "reach_started"]
+    assert second in reached
+    assert 0.10 <= Participant.sample(5).robot_clearance_m <= 0.20
+
+
 def test_unreachable_apples_are_left_alone():
     p = Participant(seed=0)
     apples = {"far": (0.0, 0.8, TABLE_M + 0.04)}
@@ -418,11 +442,18 @@ def test_tracking_noise_grows_with_depth_and_is_temporally_correlated():
         e = errs[:, spine, :]
         d = float(tracker.depth(joints[spine:spine + 1])[0])
         stds[depth] = e.std(axis=0)
-        expected = 0.015 * (d / 1.5) ** 2
+        expected = np.hypot(params.sigma_ref_m, params.jitter_ref_m) * (d / 1.5) ** 2
         np.testing.assert_allclose(e.std(axis=0), expected, rtol=0.15)
         assert np.abs(e.mean(axis=0)).max() < 0.35 * expected
         lag1 = np.mean([np.corrcoef(e[:-1, k], e[1:, k])[0, 1] for k in range(3)])
-        assert lag1 == pytest.approx(np.exp(-DT / params.correlation_time_s), abs=0.05)
+        slow, fast = params.sigma_ref_m ** 2, params.jitter_ref_m ** 2
+        rho = (slow * np.exp(-DT / params.correlation_time_s) + fast * np.exp(-DT / params.jitter_correlation_time_s))
+        assert lag1 == pytest.approx(rho / (slow + fast), abs=0.05)
+        # Frame-to-frame differences are mostly the jitter: a still joint reads a few tenths of a m/s.
+        speed = np.linalg.norm(np.diff(e, axis=0), axis=1) / DT
+        step = np.sqrt(2 * (slow * (1 - np.exp(-DT / params.correlation_time_s))
+                            + fast * (1 - np.exp(-DT / params.jitter_correlation_time_s)))) * (d / 1.5) ** 2 / DT
+        assert np.sqrt(np.mean(speed ** 2)) == pytest.approx(np.sqrt(3) * step, rel=0.1)
     assert stds[3.0].mean() > 3.0 * stds[1.5].mean()
     # Hands jitter more than the trunk; 1-2 cm at 1.5 m for the trunk.
     joints, camera = _still_body(1.5)

@@ -1,7 +1,8 @@
 # The default simulated cell: one machine, local Zenoh peers, no router.
 # Services connect to the supervisor's session at bus.listen; gossip introduces them to each other.
 # The twin stands in for the camera, the worker and the robot's hardware; perception (the oracle detector
-# for now), intent, safety, planner, arm and task run the robot side; the recorder records everything.
+# by default, or --set perception.detector=classical), intent, safety, planner, arm and task run the robot
+# side; the recorder records everything.
 # Every service that knows the robot names it: to run YuMi, use cell.sim.yumi.yaml.
 version: 1
 cell: sim
@@ -34,6 +35,8 @@ services:
     inputs:
       scene: twin/scene/moving
       camera_info: twin/camera_info
+      rgb: twin/rgb
+      depth: twin/depth
     config:
       detector: oracle
 

@@ -31,6 +31,8 @@ services:
     inputs:
       scene: twin/scene/moving
       camera_info: twin/camera_info
+      rgb: twin/rgb
+      depth: twin/depth
     config:
       detector: oracle
 

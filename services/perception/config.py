@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from common.ports import Input, Ports
 from proto import topics
+from services.perception.classical import ClassicalConfig
 
 
 @dataclass
 class Config:
     detector: str = "oracle"
-    """``oracle``: the twin's ground truth with a calibrated noise model (``core.OracleDetector``)."""
+    """``oracle``: the twin's ground truth with a calibrated noise model (``core.OracleDetector``; needs
+    the ``scene`` input); ``classical``: apples found in the RGB-D frames by what rises above the bench
+    top (``classical.ClassicalDetector``; needs ``rgb``, ``depth`` and ``camera_info``)."""
+    layout: str = "picking-v1"
+    """The cell's layout (``common.layout``): where the bench top is, for the classical detector."""
+    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    """The classical detector's settings."""
     camera_id: str = "kinect"
     """The camera whose frames (and intrinsics) the detections refer to."""
     classes: list[str] = None  # type: ignore[assignment]
@@ -27,16 +34,22 @@ class Config:
     def __post_init__(self) -> None:
         if self.classes is None:
             self.classes = ["apple"]
-        if self.detector != "oracle":
-            raise ValueError(f"detector {self.detector!r}: the detectors are oracle")
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector {self.detector!r}: the detectors are {', '.join(DETECTORS)}")
         if self.centroid_sigma_m < 0 or not 0 <= self.miss_rate < 1:
             raise ValueError("centroid_sigma_m must be >= 0 and miss_rate in [0, 1)")
 
 
+DETECTORS = ("oracle", "classical")
+NEEDS = {"oracle": ("scene",), "classical": ("rgb", "depth", "camera_info")}
+"""The inputs each detector must have wired."""
+
 PORTS = Ports(
     inputs={
-        "scene": Input(topics.SCENE, doc="oracle: the twin's bodies (its scene/moving shapes)"),
-        "camera_info": Input(topics.CAMERA_INFO, required=False, doc="intrinsics and pose of the camera, for the 2D boxes"),
+        "scene": Input(topics.SCENE, required=False, doc="oracle: the twin's bodies (its scene/moving shapes)"),
+        "camera_info": Input(topics.CAMERA_INFO, required=False, doc="intrinsics and pose of the camera"),
+        "rgb": Input(topics.RGB, required=False, doc="classical: the colour images"),
+        "depth": Input(topics.DEPTH, required=False, doc="classical: the registered depth images"),
     },
     outputs=(topics.OBJECTS,),
 )

@@ -21,6 +21,7 @@ SERVICES = {"twin", "perception", "intent", "safety", "planner", "arm", "task", 
 @pytest.mark.parametrize(("robot", "deploy", "extra"), [
     ("baxter", "deploy/cell.sim.yaml", []),
     ("yumi", "deploy/cell.sim.yumi.yaml", ["--set", "twin.participant_seed=2"]),
+    ("baxter", "deploy/cell.sim.yaml", ["--set", "perception.detector=classical"]),
 ])  # fmt: skip
 def test_the_default_cell_runs_and_records_the_scene_worker_cameras_and_robot(robot, deploy, extra, tmp_path, free_port):
     port = free_port()
@@ -34,9 +35,13 @@ def test_the_default_cell_runs_and_records_the_scene_worker_cameras_and_robot(ro
     summary = json.loads((run / "run.json").read_text())
     assert summary["ok"] and set(summary["services"]) == SERVICES
     assert all(s["restarts"] == 0 for s in summary["services"].values())
-    assert summary.get("overrides", {}) == ({} if not extra else {"twin": ["participant_seed=2"]})
+    overrides = {}
+    if extra:
+        service, _, setting = extra[1].partition(".")
+        overrides = {service: [setting]}
+    assert summary.get("overrides", {}) == overrides
     twin_log = (run / "twin.log").read_text()
-    assert f"robot {robot}, participant {2 if extra else 1}," in twin_log
+    assert f"robot {robot}, participant {2 if 'twin' in overrides else 1}," in twin_log
     for name in ("twin.log", "recorder.log", "supervisor.log", "recording.rrd"):
         assert (run / name).exists(), name
     paths = {str(c.entity_path) for c in RrdReader(run / "recording.rrd").store().schema().component_columns()}
@@ -46,8 +51,11 @@ def test_the_default_cell_runs_and_records_the_scene_worker_cameras_and_robot(ro
         "/world/human/1/joints", "/world/human/hands/left",
         "/cell/robot/left/position_rad", "/cell/robot/right/position_rad",
     }  # fmt: skip
+    detector = "classical" if "perception" in overrides else "oracle"
     if render_error() is None:
-        expected |= {"/world/cameras/kinect/image/rgb", "/world/cameras/kinect/image/depth", "/world/cameras/kinect"}
+        expected |= {"/world/cameras/kinect/image/rgb", "/world/cameras/kinect/image/depth", "/world/cameras/kinect",
+                     f"/world/objects/{detector}"}  # fmt: skip
     else:
         assert "no renderer" in (run / "twin.log").read_text()
+        expected |= {"/world/objects/oracle"} if detector == "oracle" else set()
     assert expected <= paths, sorted(expected - paths)

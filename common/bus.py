@@ -11,6 +11,7 @@ import argparse
 import collections
 import json
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -31,6 +32,13 @@ R = TypeVar("R", bound=Message)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on loopback whose port is free now (the OS's pick), for a session of its own."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 FIFO_DEPTH = 4096
 _PUT = zenoh.SampleKind.PUT
 

@@ -294,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.intent.cli import add_parser as add_intent_parser
 
     add_intent_parser(sub)
+    from services.experiment.cli import add_parser as add_experiment_parser
+
+    add_experiment_parser(sub)
 
     bench = sub.add_parser("bench", help="run a benchmark (flags after the name go to it, e.g. --json out.json)")
     bench.add_argument("name", choices=BENCHMARKS)

@@ -22,6 +22,7 @@ services:
     inputs:
       joint_command: arm/joint_command
       gripper_command: arm/gripper_command
+      step_done: "*/step_done"        # answers to a lockstep clock (twin.mode=lockstep)
     config:
       scene: picking-v1
       robot: baxter
@@ -55,6 +56,7 @@ services:
     inputs:
       skeleton: twin/skeleton
       joint_state: twin/joint_state
+      clock: twin/clock
     config:
       robot: baxter
       layout: picking-v1
@@ -78,6 +80,8 @@ services:
       estop: "*/estop"
       joint_state: twin/joint_state
       gripper_state: twin/gripper_state
+      collision: twin/collision
+      clock: twin/clock
     config:
       robot: baxter
       driver: sim
@@ -93,6 +97,7 @@ services:
       intent: intent/intent
       reset: twin/reset
       joint_state: twin/joint_state
+      clock: twin/clock
     config:
       strategy: intent
       robot: baxter

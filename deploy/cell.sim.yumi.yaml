@@ -18,6 +18,7 @@ services:
     inputs:
       joint_command: arm/joint_command
       gripper_command: arm/gripper_command
+      step_done: "*/step_done"        # answers to a lockstep clock (twin.mode=lockstep)
     config:
       scene: picking-v1
       robot: yumi
@@ -51,6 +52,7 @@ services:
     inputs:
       skeleton: twin/skeleton
       joint_state: twin/joint_state
+      clock: twin/clock
     config:
       robot: yumi
       layout: picking-v1
@@ -74,6 +76,8 @@ services:
       estop: "*/estop"
       joint_state: twin/joint_state
       gripper_state: twin/gripper_state
+      collision: twin/collision
+      clock: twin/clock
     config:
       robot: yumi
       driver: sim
@@ -89,6 +93,7 @@ services:
       intent: intent/intent
       reset: twin/reset
       joint_state: twin/joint_state
+      clock: twin/clock
     config:
       strategy: intent
       robot: yumi

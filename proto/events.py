@@ -26,7 +26,16 @@ class EStopEvent(Message, tag="hrc/events/v1/EStopEvent"):
 
 
 class ResetEvent(Message, tag="hrc/events/v1/ResetEvent"):
-    """The worker pressed the reset button (or a supervisor reset the run)."""
+    """The worker pressed the reset button (or a supervisor reset the run).
+
+    ``run``: the run in progress after the press, counting from 1: the same run when the worker only
+    emptied the robot's full buffers, the next one when every apple was in a buffer (the run is over and
+    its apples are back on the bench); 0 where the sender does not count runs. ``finished``: whether the
+    press ended a run. ``robot_apples``: the apples in the robot's buffers at the press (the worker empties
+    them, or a new run begins), -1 where the sender does not know."""
 
     header: Header
     reason: str = "button"
+    run: int = 0
+    finished: bool = False
+    robot_apples: int = -1

@@ -66,7 +66,7 @@ def _stream(name: str, type_: type[Message], qos: Qos, doc: str, *, instanced: b
 
 S, C = Qos.SENSOR, Qos.COMMAND
 HEALTH = _stream("health", Health, S, "a service's heartbeat, once a period")
-CLOCK = _stream("clock", Clock, S, "the cell's clock (the twin owns it)")
+CLOCK = _stream("clock", Clock, C, "the cell's clock (the twin owns it)")
 RGB = _stream("rgb", Image, S, "colour image, per camera", instanced=True)
 DEPTH = _stream("depth", DepthImage, S, "depth image in mm, per camera", instanced=True)
 SEGMENTATION = _stream("segmentation", SegmentationImage, S, "instance ids, per camera", instanced=True)

@@ -3,6 +3,10 @@
 Consumes ``proto.JointCommand`` and ``proto.GripperCommand`` for an arm of a loaded robot; produces
 ``proto.JointState`` (position, velocity, measured joint torque) and ``proto.GripperState``. Commands are
 clipped to the joint limits (positions) and speed limits (velocities), as the robot's controller would.
+A position command with feed-forward velocities is interpolated as a robot's joint controller does
+between set points: its target moves on along those velocities, for at most ``FEED_FORWARD_HORIZON_S``
+after the command (then it holds), so that set points at 20 Hz (a lockstep step) track as well as at
+100 Hz.
 """
 
 from __future__ import annotations
@@ -12,6 +16,10 @@ import sapien
 
 from proto import GripperCommand, GripperState, Header, JointCommand, JointState
 from proto.robot import CommandMode
+
+
+FEED_FORWARD_HORIZON_S = 0.1
+"""How long a position target moves on along its feed-forward velocity without a new command, s."""
 
 
 class CommandError(ValueError):
@@ -34,6 +42,7 @@ class ArmHardware:
         self.target = np.asarray(articulation.get_qpos(), dtype=float)[self.index]
         self.velocity_target: np.ndarray | None = None
         self.feed_forward = np.zeros(len(self.arm.joint_names))
+        self.feed_forward_left_s = 0.0  # how much longer the target moves on along the feed-forward velocity
         self.gripper_target_m = self.arm.gripper_max_width_m
         self.gripper_force_n = self.arm.gripper_max_force_n
 
@@ -55,6 +64,7 @@ class ArmHardware:
             self.feed_forward = np.zeros(len(self.arm.joint_names))
             if cmd.velocity_rad_s:  # a trajectory's velocity along with its position: no tracking lag
                 self.feed_forward[cols] = np.clip(cmd.velocity_rad_s, -self.max_velocity[cols], self.max_velocity[cols])
+            self.feed_forward_left_s = FEED_FORWARD_HORIZON_S
             self.velocity_target = None
         else:
             if len(cmd.velocity_rad_s) != len(names):
@@ -76,6 +86,12 @@ class ArmHardware:
     def _apply_targets(self, dt: float) -> None:
         if self.velocity_target is not None and dt > 0:
             self.target = np.clip(self.target + self.velocity_target * dt, self.lower, self.upper)
+        elif dt > 0 and self.feed_forward_left_s > 0:
+            step = min(dt, self.feed_forward_left_s)
+            self.target = np.clip(self.target + self.feed_forward * step, self.lower, self.upper)
+            self.feed_forward_left_s -= step
+            if self.feed_forward_left_s <= 0:
+                self.feed_forward = np.zeros_like(self.feed_forward)
         velocity = self.velocity_target if self.velocity_target is not None else self.feed_forward
         for k, name in enumerate(self.arm.joint_names):
             joint = self.joints[name]
@@ -83,8 +99,8 @@ class ArmHardware:
             joint.set_drive_velocity_target(float(velocity[k]))
 
     def before_step(self, dt: float) -> None:
-        """Advance a velocity command by one physics step."""
-        if self.velocity_target is not None:
+        """Advance a velocity command, or a position target along its feed-forward, by one physics step."""
+        if self.velocity_target is not None or self.feed_forward_left_s > 0:
             self._apply_targets(dt)
 
     def joint_state(self, header: Header) -> JointState:

@@ -14,6 +14,7 @@ physics-only twin and in a rendered one, and deterministic.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -48,8 +49,8 @@ DEFAULT_RADIUS_M = 0.03
 
 
 def _blocked(physx, eye: np.ndarray, target: np.ndarray, own: set[str], worker_prefix: str, margin_m: float) -> bool:
-    d = np.asarray(target - eye, np.float64)
-    dist = float(np.linalg.norm(d))
+    d = target - eye
+    dist = math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
     if dist <= margin_m:
         return False
     hit = physx.raycast(eye.astype(np.float32), (d / dist).astype(np.float32), dist - margin_m)
@@ -84,17 +85,23 @@ def occluded_joints(
         if not _blocked(physx, eye, p, own[j], worker_prefix, margin_m):
             continue
         view = p - eye
-        n = float(np.linalg.norm(view))
+        n = math.sqrt(view[0] * view[0] + view[1] * view[1] + view[2] * view[2])
         if n <= margin_m:
             continue
-        view /= n
-        across = np.cross(view, (0.0, 0.0, 1.0))
-        if np.linalg.norm(across) < 1e-6:
-            across = np.cross(view, (1.0, 0.0, 0.0))
-        across /= np.linalg.norm(across)
-        up = np.cross(across, view)
+        across, up = _across(view / n)
         r = OFFSET_FRACTION * max((radius[link] for link in own[j]), default=DEFAULT_RADIUS_M)
-        offsets = (across, -across, up, -up)
-        blocked = sum(_blocked(physx, eye, p + r * o, own[j], worker_prefix, margin_m) for o in offsets)
-        mask[j] = blocked == len(offsets)
+        # all() stops at the first ray that reaches the flesh: the joint is seen.
+        mask[j] = all(_blocked(physx, eye, p + r * o, own[j], worker_prefix, margin_m) for o in (across, -across, up, -up))
     return mask
+
+
+def _across(view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors across the unit line of sight ``view``: horizontal, then the one above it."""
+    x, y, z = float(view[0]), float(view[1]), float(view[2])
+    ax, ay, az = y, -x, 0.0  # view x (0, 0, 1)
+    if ax * ax + ay * ay < 1e-12:
+        ax, ay, az = 0.0, z, -y  # view x (1, 0, 0): looking straight up or down
+    k = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax * k, ay * k, az * k
+    up = (ay * z - az * y, az * x - ax * z, ax * y - ay * x)  # across x view
+    return np.array((ax, ay, az)), np.array(up)

@@ -6,7 +6,13 @@ commands (through the driver) and an ``arm_status`` per arm.
 
 A permit is the arm's entry in the newest ``SafetyState``, valid until its capture time plus
 ``valid_for_s``; its ``speed_scale`` scales the trajectory's speed along its path (``core.Executor``).
-No valid permit, or the emergency stop, and the arm holds where it is within one control period.
+No valid permit, or the emergency stop, and the arm holds where it is within one control period. A
+contact of the worker with an arm (a ``collision`` event) holds it for ``collision_stop_s``, as a
+robot's collision detection makes a protective stop, and then it continues.
+
+Time base: the wall clock, until a lockstep clock arrives; then each step of the twin is one control
+period (the step's length of simulated time), handled once and answered with ``step_done`` after its set
+points are sent, and a permit expires ``valid_for_s`` of simulated time after its ``sim_step``.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import numpy as np
 
 import proto
 from common.service import Service, run_service
+from common.stepclock import StepClock
 from proto import topics
 from services.arm.config import PORTS, Config
 from services.arm.core import Executor, TrajectoryError
@@ -49,7 +56,10 @@ class Arm(Service[Config]):
         self._gripper: dict[str, tuple[float, float]] = {}
         self._permits: dict[str, tuple[float, int]] = {}  # arm -> (speed scale, valid until, Unix ns)
         self._estop = False
+        self._protective_until: dict[str, int] = {}  # arm -> end of its protective stop (ns, the time base)
+        self.protective_stops = 0
         self._status_pubs = {}
+        self.clock = StepClock()
         for arm in cfg.arms:
             names, limits = _limits(cfg.robot, arm)
             kwargs = {}
@@ -72,6 +82,8 @@ class Arm(Service[Config]):
             self.subscribe_input("trajectory", callback=self._on_trajectory),
             self.subscribe_input("gripper", callback=self._on_gripper),
             self.subscribe_input("estop", callback=self._on_estop),
+            self.subscribe_input("clock", callback=self.clock.on_clock),
+            self.subscribe_input("collision", callback=self._on_collision),
         ]
 
     def deactivate(self) -> None:
@@ -85,8 +97,12 @@ class Arm(Service[Config]):
                 self.log.warning("%s", exc)
 
     # --- inputs
+    def _now_ns(self) -> int:
+        return int(round(self.clock.now_s * 1e9)) if self.clock.active else time.time_ns()
+
     def _on_safety(self, key: str, msg: proto.SafetyState) -> None:
-        until = msg.header.capture_time_ns + int(msg.valid_for_s * 1e9)
+        issued_ns = int(round(self.clock.time_of(msg.header) * 1e9)) if self.clock.active else msg.header.capture_time_ns
+        until = issued_ns + int(msg.valid_for_s * 1e9)
         with self._lock:
             for entry in msg.arms:
                 if entry.arm in self.executors:
@@ -118,10 +134,23 @@ class Arm(Service[Config]):
             self._estop = bool(msg.engaged)
         self.log.warning("emergency stop %s (%s)", "engaged" if msg.engaged else "released", msg.reason or msg.header.source)
 
+    def _on_collision(self, key: str, msg: proto.CollisionEvent) -> None:
+        if self.config.collision_stop_s <= 0:
+            return
+        arms = [msg.arm] if msg.arm in self.executors else list(self.executors) if not msg.arm else []
+        until = self._now_ns() + int(self.config.collision_stop_s * 1e9)
+        with self._lock:
+            for arm in arms:
+                if self._protective_until.get(arm, 0) < self._now_ns():
+                    self.protective_stops += 1
+                    self.log.warning("%s arm: protective stop for %.1f s (the worker's %s touched %s)", arm,
+                                     self.config.collision_stop_s, msg.human_link, msg.robot_link)  # fmt: skip
+                self._protective_until[arm] = until
+
     # --- the control loop
     def permit(self, arm: str, now_ns: int) -> float | None:
         got = self._permits.get(arm)
-        if got is None or now_ns > got[1]:
+        if got is None or now_ns > got[1] or now_ns < self._protective_until.get(arm, 0):
             return None
         return got[0]
 
@@ -129,7 +158,7 @@ class Arm(Service[Config]):
         ex = self.executors[arm]
         st = ex.status()
         traj = ex.trajectory
-        now = time.time_ns()
+        now = self._now_ns()
         self._status_pubs[arm].publish(proto.ArmStatus(
             header=proto.Header(), arm=arm, state=st.state, progress_s=st.progress_s, duration_s=st.duration_s,
             speed_scale=st.scale, permit=self.permit(arm, now) is not None, estop=self._estop, reason=st.reason,
@@ -137,7 +166,7 @@ class Arm(Service[Config]):
         ))  # fmt: skip
 
     def control_step(self, dt_s: float) -> None:
-        now = time.time_ns()
+        now = self._now_ns()
         for arm, ex in self.executors.items():
             driver = self.drivers[arm]
             obs = driver.observation()
@@ -145,6 +174,8 @@ class Arm(Service[Config]):
                 before = ex.state
                 point = ex.step(dt_s, self.permit(arm, now), estop=self._estop,
                                 measured_rad=None if obs is None else obs.position_rad)  # fmt: skip
+                if now < self._protective_until.get(arm, 0) and not self._estop:
+                    ex.reason = "protective stop after a contact with the worker"
                 grip = self._gripper.get(arm)
             if point is not None:
                 try:
@@ -161,6 +192,9 @@ class Arm(Service[Config]):
         next_t = time.monotonic()
         k = 0
         while not self.stop.is_set():
+            if self.clock.active:
+                self._run_lockstep()
+                return
             self.control_step(period)
             k += 1
             if k % status_every == 0:
@@ -172,6 +206,18 @@ class Arm(Service[Config]):
                 self.stop.wait(delay)
             else:
                 next_t = time.monotonic()  # late: do not try to catch up with a burst
+
+    def _run_lockstep(self) -> None:
+        self.log.info("lockstep clock: one control period a step, permits in simulated time")
+        while not self.stop.is_set():
+            step = self.clock.next(timeout_s=0.1)
+            if step is None:
+                continue
+            if not step.repeat:
+                self.control_step(step.dt_s)
+                for arm in self.executors:
+                    self._publish_status(arm)
+            self.answer_step(step.step)
 
 
 def main(argv: list[str] | None = None) -> int:

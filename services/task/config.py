@@ -57,6 +57,8 @@ PORTS = Ports(
         "intent": Input(topics.INTENT, required=False, doc="the squeezed intents per hand (intent strategy)"),
         "reset": Input(topics.RESET, required=False, doc="the reset button: the robot's buffers are empty"),
         "joint_state": Input(topics.JOINT_STATE, required=False, doc="the arms' joints: where the grippers are (AVOID)"),
+        "clock": Input(topics.CLOCK, required=False, doc="a lockstep clock: decisions on simulated time, each "
+                       "step answered with step_done once its decision (and the plans it needs) is made"),
     },
-    outputs=(topics.TRAJECTORY, topics.GRIPPER_COMMAND, topics.TASK_STATUS),
+    outputs=(topics.TRAJECTORY, topics.GRIPPER_COMMAND, topics.TASK_STATUS, topics.STEP_DONE),
 )

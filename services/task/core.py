@@ -81,6 +81,11 @@ class CycleConfig:
     """New targets at least this far (horizontally) from the worker's wrists come first; nearer ones, the
     farther the better (``strategy.choose_target``). The tracking and intent strategies pass the wrists;
     detection ignores the worker."""
+    target_lost_s: float = 0.3
+    """A target no longer seen where it lay (the worker took it, or pushed it away) for this long is
+    given up before the grasp, s: the arm takes another (SWITCH), or goes home when there is none."""
+    target_moved_m: float = 0.03
+    """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
 
@@ -127,6 +132,7 @@ class ArmCycle:
     _after_avoid: bool = False
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
+    _target_seen_s: float = 0.0
     avoid_m: tuple[np.ndarray, ...] = ()
 
     # --- state for the status message
@@ -192,6 +198,13 @@ class ArmCycle:
         new targets keep away from (``CycleConfig.keep_away_m``)."""
         actions: list[Action] = []
         self.avoid_m = tuple(avoid_m)
+        if self._target_gone(now_s, apples):
+            gone = self.target.object_id
+            self.flag = Flag.SWITCH
+            self.target, self._gripper_step, self.wait_until_s = None, "", now_s
+            self._start_pick(apples, occupied, taken, motion, actions)
+            self.reason = f"target {gone} gone"
+            return actions
         if self.moving:
             if view.execution == ExecutionState.ABORTED:
                 # The arm refused the motion: give the pick up (opening the gripper) and start again.
@@ -225,6 +238,19 @@ class ArmCycle:
             self._after_avoid = False
             self._start_pick(apples, occupied, taken, motion, actions)
         return actions
+
+    def _target_gone(self, now_s: float, apples: Sequence[Apple]) -> bool:
+        """Whether the target, before the fingers close on it, has not been seen where it lay for
+        ``target_lost_s``."""
+        if self.target is None or self.phase not in (Phase.APPROACH, Phase.DESCEND) or self._gripper_step == "close":
+            self._target_seen_s = now_s
+            return False
+        here = any(a.object_id == self.target.object_id
+                   and np.linalg.norm(np.asarray(a.centre_m) - self.target.centre_m) <= self.config.target_moved_m
+                   for a in apples)  # fmt: skip
+        if here:
+            self._target_seen_s = now_s
+        return now_s - self._target_seen_s >= self.config.target_lost_s
 
     def _correct(self, view: ArmView, apples, occupied, taken, motion: Motion, actions: list[Action]) -> None:
         """While moving toward a target that can still change: the strategy's flag."""

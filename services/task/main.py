@@ -3,6 +3,10 @@
 Consumes the detected objects, the arms' status and grippers, the worker's skeleton and intents, and the
 reset button; asks the planner service for the motions; produces the trajectories and gripper set
 points for the arm service, and the ``task_status``.
+
+Time base: the wall clock (monotonic), until a lockstep clock arrives; then simulated time: a decision
+every ``1 / decision_hz`` of it, at the first step after, and every step answered with ``step_done`` once
+its decision is made. A plan asked of the planner takes no simulated time then (the twin waits for it).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 import proto
 from common.layout import layout as get_layout
 from common.service import Service, run_service
+from common.stepclock import StepClock
 from proto import topics
 from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
@@ -47,6 +52,7 @@ class Task(Service[Config]):
         self._traj_pubs = {arm: self.bus.publisher(topics.TRAJECTORY, arm) for arm in c.arms}
         self._grip_pubs = {arm: self.bus.publisher(topics.GRIPPER_COMMAND, arm) for arm in c.arms}
         self._status_pub = self.bus.publisher(topics.TASK_STATUS)
+        self.clock = StepClock()
         self.run_started = time.monotonic()
         self.detail = f"strategy {c.strategy}"
 
@@ -59,12 +65,17 @@ class Task(Service[Config]):
             self.subscribe_input("intent", callback=self._on_intent),
             self.subscribe_input("reset", callback=self._on_reset),
             self.subscribe_input("joint_state", callback=self.motion.on_joint_state),
+            self.subscribe_input("clock", callback=self.clock.on_clock),
         ]
 
     def deactivate(self) -> None:
         for sub in self._subs:
             if sub is not None:
                 sub.close()
+
+    def _now(self) -> float:
+        """The service's time, s: monotonic wall time, or simulated time in lockstep."""
+        return self.clock.now_s if self.clock.active else time.monotonic()
 
     # --- inputs
     def _keep(self, attr: str):
@@ -84,11 +95,11 @@ class Task(Service[Config]):
 
     def _on_skeleton(self, key: str, msg: proto.Skeleton) -> None:
         with self._lock:
-            self._skeletons = (self._skeletons + [(time.monotonic(), msg)])[-2:]
+            self._skeletons = (self._skeletons + [(self._now(), msg)])[-2:]
 
     def _on_intent(self, key: str, msg: proto.HandIntent) -> None:
         with self._lock:
-            self._intent[msg.hand] = (time.monotonic(), msg.squeezed)
+            self._intent[msg.hand] = (self._now(), msg.squeezed)
 
     def _on_reset(self, key: str, msg: proto.ResetEvent) -> None:
         with self._lock:
@@ -143,7 +154,7 @@ class Task(Service[Config]):
 
     # --- the loop
     def decide(self) -> None:
-        now = time.monotonic()
+        now = self._now()
         with self._lock:
             resets, self._resets = self._resets, 0
             hands = self.hands(now)
@@ -180,7 +191,25 @@ class Task(Service[Config]):
     def run(self) -> None:
         period = 1.0 / self.config.decision_hz
         while not self.stop.wait(period):
+            if self.clock.active:
+                self._run_lockstep(period)
+                return
             self.decide()
+
+    def _run_lockstep(self, period: float) -> None:
+        self.log.info("lockstep clock: decisions on simulated time")
+        self.run_started = self.clock.now_s
+        last = None
+        while not self.stop.is_set():
+            step = self.clock.next(timeout_s=0.1)
+            if step is None:
+                continue
+            if last is not None and step.now_s < last:
+                last = None  # the twin started again
+            if not step.repeat and (last is None or step.now_s - last >= period - 1e-9):
+                self.decide()
+                last = step.now_s
+            self.answer_step(step.step)
 
 
 def _joint(skeleton: proto.Skeleton, name: str) -> np.ndarray | None:

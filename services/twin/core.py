@@ -27,6 +27,7 @@ from twin.hardware import ArmHardware
 from twin.occlusion import occluded_joints
 from twin.render import render_error
 from twin.scenes import Cell, build_scene
+from twin.scenes.picking import worker_tray_slots
 from twin.worker import LayoutView, Participant, TrackingNoise, Worker, population
 from twin.worker_body import WorkerBody
 
@@ -38,7 +39,9 @@ CAMERA_READOUT_S = 1.0 / 60.0
 works in its own threads meanwhile, in parallel with physics (a real RGB-D camera has tens of ms of
 latency too). The frame's ``capture_time_ns`` and ``sim_step`` are those of the rendered state."""
 WORKER_BUFFER_RADIUS_M = 0.12
-"""An apple resting this close (horizontally) to the worker's buffer point is in the worker's buffer."""
+"""An apple resting this close (horizontally) to the worker's buffer point is in the worker's tray."""
+LOST_BELOW_M = 0.1
+"""An apple this far below the bench top has fallen off it: lost for the run (nobody picks it up)."""
 CONTACT_GAP_S = 0.25  # a contact pair apart this long counts as a new collision when it touches again
 
 
@@ -158,8 +161,9 @@ class TwinCore:
         return self.robot_buffer_count() >= capacity
 
     def run_finished(self) -> bool:
-        """Every apple is in a buffer (the worker's or the robot's): none on the bench, in a hand or in a
-        gripper. The worker then presses reset and the next run starts (``_restart``)."""
+        """Every apple is in a buffer (the worker's or the robot's) or lost off the bench: none on the
+        bench, in a hand or in a gripper. The worker then presses reset and the next run starts
+        (``_restart``)."""
         layout = self.cell.layout
         if not self.cell.objects or self.held:
             return False
@@ -170,9 +174,24 @@ class TwinCore:
             resting = p[2] <= layout.table_height_m + 3 * obj.radius_m
             in_robot_buffer = any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places)
             in_worker_buffer = np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
-            if not (resting and (in_robot_buffer or in_worker_buffer)):
+            lost = p[2] < layout.table_height_m - LOST_BELOW_M
+            if not (lost or (resting and (in_robot_buffer or in_worker_buffer))):
                 return False
         return True
+
+    def _put_down(self, oid: int, position: np.ndarray) -> np.ndarray:
+        """Where an apple the worker lets go of comes to rest: over the tray, in its first free place (a
+        person puts apples in a box side by side, not on top of each other); elsewhere, where it was let
+        go."""
+        layout = self.cell.layout
+        mine = np.asarray(layout.worker_buffer, float)
+        if np.hypot(*(position[:2] - mine[:2])) >= WORKER_BUFFER_RADIUS_M:
+            return position
+        others = [np.asarray(o.entity.pose.p, float) for k, o in self.cell.objects.items() if k != oid]
+        for slot in worker_tray_slots(layout, self.cell.objects[oid].radius_m):
+            if all(np.linalg.norm(slot - q) > 0.5 * self.cell.objects[oid].radius_m for q in others):
+                return slot
+        return position
 
     def reset_wanted(self) -> bool:
         """The worker should press reset: the robot's buffers are full, or the run is over."""
@@ -214,11 +233,14 @@ class TwinCore:
                 oid = self.held.pop(event.hand)
                 body = self._body(oid)
                 body.set_kinematic(False)
-                self.cell.objects[oid].entity.set_pose(sapien.Pose(event.position))
+                self.cell.objects[oid].entity.set_pose(sapien.Pose(self._put_down(oid, np.asarray(event.position, float))))
                 body.set_linear_velocity([0.0, 0.0, 0.0])
+                body.set_angular_velocity([0.0, 0.0, 0.0])
             elif event.kind == "pressed_reset":
-                yield Out(topics.RESET, proto.ResetEvent(header=self._header(), reason="button"))
-                self._restart() if self.run_finished() else self._empty_robot_buffers()
+                finished, robot_apples = self.run_finished(), self.robot_buffer_count()
+                self._restart() if finished else self._empty_robot_buffers()
+                yield Out(topics.RESET, proto.ResetEvent(header=self._header(), reason="button", run=self.runs,
+                                                         finished=finished, robot_apples=robot_apples))  # fmt: skip
         for hand, oid in self.held.items():
             if hand in state.held:  # the apple travels in the hand until released
                 self._body(oid).set_kinematic_target(sapien.Pose(state.held[hand][1]))

@@ -1,5 +1,6 @@
 """The arm service with the sim driver drives the twin's Baxter over the bus: it follows a trajectory
-under a permit, holds when permits stop coming or the emergency stop is engaged, and continues after."""
+under a permit, holds when permits stop coming, the emergency stop is engaged or the worker touches it
+(a protective stop), and continues after."""
 
 from __future__ import annotations
 
@@ -23,9 +24,10 @@ def _cell(cell_file):
          "config": {"render": False, "worker": False, "robot": "baxter"},
          "inputs": {"joint_command": "arm/joint_command", "gripper_command": "arm/gripper_command"}},
         {"name": "arm", "module": "services.arm", "restart": {"policy": "never"},
-         "config": {"robot": "baxter", "arms": [ARM]},
+         "config": {"robot": "baxter", "arms": [ARM], "collision_stop_s": 1.5},
          "inputs": {"safety": "*/safety", "trajectory": "*/trajectory", "estop": "*/estop",
-                    "joint_state": "twin/joint_state", "gripper_state": "twin/gripper_state"}},
+                    "joint_state": "twin/joint_state", "gripper_state": "twin/gripper_state",
+                    "collision": "*/collision"}},
     ])  # fmt: skip
 
 
@@ -137,6 +139,32 @@ def test_the_emergency_stop_holds_the_arm_until_released(running_arm):
     time.sleep(1.0)
     assert _latest(status).state is ExecutionState.HELD  # a permit does not override the e-stop
     estop.publish(proto.EStopEvent(header=Header(), engaged=False, reason="test"))
+    _wait_state(status, {ExecutionState.DONE}, 10.0)
+    time.sleep(0.5)
+    assert np.abs(np.array(_latest(joints).position_rad) - q1).max() < 0.02
+
+
+def test_a_contact_with_the_worker_makes_a_protective_stop_then_the_arm_continues(running_arm):
+    bus, joints, status, permits = running_arm
+    names = list(robot_spec("baxter").arms[ARM].joint_names)
+    permits.on.set()
+    q0 = np.array(_latest(joints).position_rad)
+    q1 = q0 + 0.3
+    bus.publisher(topics.TRAJECTORY, ARM).publish(cosine_line(q0, q1, 2.0, n=16, arm=ARM, joint_names=names))
+    _wait_state(status, {ExecutionState.MOVING}, 5.0)
+    contacts = bus.publisher(topics.COLLISION)
+    # A contact with the other arm does not stop this one.
+    contacts.publish(proto.CollisionEvent(header=Header(), human_link="hand_left", robot_link="right_wrist", arm="right"))
+    time.sleep(0.3)
+    assert _latest(status).state is ExecutionState.MOVING
+    contacts.publish(proto.CollisionEvent(header=Header(), human_link="hand_right", robot_link="left_wrist", arm=ARM))
+    t0 = time.monotonic()
+    held = _wait_state(status, {ExecutionState.HELD}, 2.0)
+    assert held.reason == "protective stop after a contact with the worker"
+    time.sleep(0.8)
+    assert _latest(status).state is ExecutionState.HELD  # permits keep coming, yet it holds for 1.5 s
+    moving = _wait_state(status, {ExecutionState.MOVING, ExecutionState.DONE}, 3.0)
+    assert time.monotonic() - t0 >= 1.3 and moving is not None
     _wait_state(status, {ExecutionState.DONE}, 10.0)
     time.sleep(0.5)
     assert np.abs(np.array(_latest(joints).position_rad) - q1).max() < 0.02

@@ -8,34 +8,39 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 import proto
 from common.layout import PICKING_V1
 from proto import ArmSafety, Flag, Header, SafetyState, topics
 
 
-def _cell(cell_file):
+def _cell(cell_file, mode: str):
+    lockstep = {"mode": "lockstep", "lockstep_services": ["arm", "task"]} if mode == "lockstep" else {}
     return cell_file([
         {"name": "twin", "module": "services.twin", "restart": {"policy": "never"},
-         "inputs": {"joint_command": "arm/joint_command", "gripper_command": "arm/gripper_command"},
-         "config": {"render": False, "worker": False, "robot": "baxter"}},
+         "inputs": {"joint_command": "arm/joint_command", "gripper_command": "arm/gripper_command",
+                    "step_done": "*/step_done"},
+         "config": {"render": False, "worker": False, "robot": "baxter", **lockstep}},
         {"name": "perception", "module": "services.perception", "restart": {"policy": "never"},
          "inputs": {"scene": "twin/scene/moving"}},
         {"name": "planner", "module": "services.planner", "restart": {"policy": "never"},
          "inputs": {"joint_state": "twin/joint_state"}, "config": {"robot": "baxter"}},
         {"name": "arm", "module": "services.arm", "restart": {"policy": "never"},
          "inputs": {"safety": "*/safety", "trajectory": "task/trajectory", "gripper": "task/gripper_command",
-                    "joint_state": "twin/joint_state", "gripper_state": "twin/gripper_state"},
+                    "joint_state": "twin/joint_state", "gripper_state": "twin/gripper_state", "clock": "twin/clock"},
          "config": {"robot": "baxter"}},
         {"name": "task", "module": "services.task", "restart": {"policy": "never"},
          "inputs": {"objects": "perception/objects", "arm_status": "arm/arm_status",
-                    "gripper_state": "twin/gripper_state", "joint_state": "twin/joint_state"},
+                    "gripper_state": "twin/gripper_state", "joint_state": "twin/joint_state", "clock": "twin/clock"},
          "config": {"strategy": "detection", "robot": "baxter"}},
     ])  # fmt: skip
 
 
-def test_baxter_picks_an_apple_into_its_buffer(cell_file, supervise, cell_bus):
-    cf = _cell(cell_file)
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_baxter_picks_an_apple_into_its_buffer(cell_file, supervise, cell_bus, mode):
+    """In real time, and in lockstep (where the arm and the task run on the twin's clock)."""
+    cf = _cell(cell_file, mode)
     supervise(cf)
     bus = cell_bus(cf.cell, cf.endpoint)
     permits = bus.publisher(topics.SAFETY)

@@ -14,6 +14,8 @@ from common.layout import PICKING_V1, ROBOT_FACING_YAW_RAD, Layout
 from twin.scenes import Cell, TaskObject, register_scene
 from twin.scenes.build import add_bench, add_box, add_sphere, new_scene
 
+APPLE_ROLLING_DAMPING = 2.0
+"""Angular damping of an apple, 1/s (a quarter of it linear)."""
 APPLE_RADIUS_M = 0.02  # a small apple, 4 cm across: Baxter's and YuMi's grippers open 4.8-5.8 cm
 APPLE_MASS_KG = 0.15
 N_APPLES = 10
@@ -42,15 +44,36 @@ def add_apples(scene: sapien.Scene, layout: Layout, rng: np.random.Generator, n:
     for i, p in enumerate(points, start=1):
         colour = _APPLE_COLOURS[int(rng.integers(len(_APPLE_COLOURS)))]
         entity = add_sphere(scene, f"apple_{i}", APPLE_RADIUS_M, p, color=colour, render=render, mass_kg=APPLE_MASS_KG)
+        # An apple is no billiard ball: rolling, it soon stops (its shape and stalk, which a sphere lacks).
+        body = entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.set_angular_damping(APPLE_ROLLING_DAMPING)
+        body.set_linear_damping(APPLE_ROLLING_DAMPING / 4)
         objects[i] = TaskObject(object_id=i, class_name="apple", entity=entity, radius_m=APPLE_RADIUS_M)
     return objects
+
+
+WORKER_TRAY_HALF_M = 0.08
+"""Half the inner side of the worker's tray (a square box around ``layout.worker_buffer``), m."""
+WORKER_TRAY_WALL_M = 0.05
+"""Height of the tray's walls, m."""
+
+
+def worker_tray_slots(layout: Layout, radius_m: float = APPLE_RADIUS_M) -> list[np.ndarray]:
+    """Where apples lie in the worker's tray, in the order it fills: a 3 x 3 layer on its floor, then 4 on
+    top in the hollows between them (centres, m, world)."""
+    x, y, _ = layout.worker_buffer
+    h = layout.table_height_m
+    step = 2 * radius_m + 0.002
+    slots = [np.array([x + i * step, y + j * step, h + radius_m]) for j in (-1, 0, 1) for i in (-1, 0, 1)]
+    lift = float(np.sqrt((2 * radius_m) ** 2 - (step * np.sqrt(2) / 2) ** 2))
+    slots += [np.array([x + i * step / 2, y + j * step / 2, h + radius_m + lift]) for j in (-1, 1) for i in (-1, 1)]
+    return slots
 
 
 def add_buffers_and_button(scene: sapien.Scene, layout: Layout, *, render: bool) -> dict[str, sapien.Entity]:
     h = layout.table_height_m
     fixtures = {}
     places = [(f"buffer_{arm}_{i}", p) for arm, ps in layout.robot_buffers.items() for i, p in enumerate(ps)]
-    places.append(("buffer_worker", layout.worker_buffer))
     for name, (x, y, _) in places:
         # A shallow ring of four walls keeps an apple where it is dropped.
         for k, (dx, dy, hx, hy) in enumerate(((0.04, 0, 0.004, 0.04), (-0.04, 0, 0.004, 0.04),
@@ -59,6 +82,15 @@ def add_buffers_and_button(scene: sapien.Scene, layout: Layout, *, render: bool)
                 scene, f"{name}_wall_{k}", (hx, hy, 0.012), sapien.Pose([x + dx, y + dy, h + 0.012]),
                 color=(0.25, 0.25, 0.3, 1.0), render=render,
             )  # fmt: skip
+    # The worker's tray: a square box that holds a run's apples (``worker_tray_slots``).
+    x, y, _ = layout.worker_buffer
+    half, t, wall = WORKER_TRAY_HALF_M, 0.004, WORKER_TRAY_WALL_M
+    for k, (dx, dy, hx, hy) in enumerate(((half + t, 0, t, half + 2 * t), (-half - t, 0, t, half + 2 * t),
+                                          (0, half + t, half, t), (0, -half - t, half, t))):  # fmt: skip
+        fixtures[f"buffer_worker_wall_{k}"] = add_box(
+            scene, f"buffer_worker_wall_{k}", (hx, hy, wall / 2), sapien.Pose([x + dx, y + dy, h + wall / 2]),
+            color=(0.35, 0.3, 0.25, 1.0), render=render,
+        )  # fmt: skip
     bx, by, _ = layout.reset_button
     fixtures["reset_button"] = add_box(
         scene, "reset_button", (0.03, 0.03, 0.015), sapien.Pose([bx, by, h + 0.015]),

@@ -157,3 +157,23 @@ def test_a_refused_trajectory_gives_the_pick_up_and_starts_again():
     run.tick()  # the gripper opened: back to phase 0
     run.tick()
     assert run.c.phase == Phase.APPROACH and run.m.calls[-1][0] == "to_point"
+
+
+def test_a_target_taken_before_the_grasp_is_given_up_for_another_or_for_home():
+    run = Run(ArmCycle("left", L))
+    run.tick(finish=False)
+    assert run.c.phase == Phase.APPROACH and run.c.target.object_id == 1
+    # Seen where it lay, even for a moment not seen: the arm goes on.
+    run.c.tick(run.t + 0.1, ArmView(execution=MOVING), [APPLES[1]], set(), set(), run.m)
+    run.tick(finish=False)
+    assert run.c.target.object_id == 1 and run.c.flag is Flag.GO
+    # Gone (the worker took it) for longer than target_lost_s: SWITCH to the other apple.
+    run.tick(apples=[APPLES[1]], finish=False)
+    assert run.c.target is not None and run.c.target.object_id == 2 and run.c.flag is Flag.SWITCH
+    assert run.c.reason == "target 1 gone" and run.m.calls[-1][0] == "to_point"
+    # That one pushed 5 cm away: approached again where it is now.
+    run.tick(apples=[apple(2, 0.15, 0.0)], finish=False)
+    assert run.c.target.object_id == 2 and run.m.calls[-1][:2] == ("to_point", "left") and run.m.calls[-1][2][0] == 0.15
+    # And taken too, with nothing else left: home.
+    run.tick(apples=[], finish=False)
+    assert run.c.target is None and run.m.calls[-1] == ("home", "left")

@@ -143,3 +143,37 @@ def test_when_every_apple_is_in_a_buffer_a_reset_press_starts_the_next_run():
     assert core.runs == 2 and not core.run_finished()
     on_bench = [np.asarray(core.cell.objects[o].entity.pose.p) for o in oids]
     assert all(any(a.contains_xy(p[0], p[1]) for a in layout.collaborative_areas()) for p in on_bench)
+
+
+def test_the_worker_alone_puts_a_run_s_apples_in_the_tray_side_by_side_and_presses_reset():
+    core = TwinCore(Config(render=False, participant_seed=0))
+    layout = core.cell.layout
+    resets = []
+    for _ in range(int(60 * core.config.physics_hz)):
+        resets += [out.msg for out in core.step() if out.stream is topics.RESET]
+        if resets:
+            break
+    assert resets, "the worker did not finish a run in 60 s"
+    first = resets[0]
+    assert first.finished and first.run == 2 and first.robot_apples == 0 and core.runs == 2
+    # The press put the apples back on the bench: none was lost off it, none is still in the tray.
+    p = np.array([o.entity.pose.p for o in core.cell.objects.values()])
+    assert (p[:, 2] > layout.table_height_m).all()
+    assert all(any(a.contains_xy(x, y) for a in layout.collaborative_areas()) for x, y, _ in p)
+
+
+def test_apples_put_down_over_the_tray_take_its_free_places():
+    from twin.scenes.picking import worker_tray_slots
+
+    core = _core(worker=False)
+    layout = core.cell.layout
+    over = np.asarray(layout.worker_buffer, float) + [0.01, -0.02, 0.06]
+    places = []
+    for oid in sorted(core.cell.objects):
+        places.append(core._put_down(oid, over))
+        core.cell.objects[oid].entity.set_pose(sapien.Pose(places[-1]))
+    slots = worker_tray_slots(layout, next(iter(core.cell.objects.values())).radius_m)
+    assert np.allclose(places, slots[: len(places)])
+    # Away from the tray an apple stays where it was let go.
+    elsewhere = np.array([0.0, 0.1, layout.table_height_m + 0.05])
+    assert np.allclose(core._put_down(1, elsewhere), elsewhere)

@@ -1,0 +1,120 @@
+"""The picking experiment's KPIs, from what the cell publishes during a participant's runs.
+
+Consumes, on the simulated time base (s): the twin's ``reset`` events (``run``, ``finished``), its
+worker-robot ``collision`` events, and the safety service's flags per arm; produces one ``RunResult`` a
+run (HIP §IV.D): ``collisions``, the worker-robot contact episodes (contacts less than
+``episode_gap_s`` apart, whichever links touch, are one collision: the robot's protective stop and its
+restart are one each), ``safety_stops`` (an arm's flag turning to STOP), and ``cycle_time_s``, from the
+run's start (the session's first tick, or the reset that ended the run before) to the reset that ended
+it. A run cut off at ``max_run_s`` is kept, marked unfinished, its cycle time the time it ran.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+EPISODE_GAP_S = 1.0
+"""Contacts closer together than this (s) are one collision."""
+
+
+@dataclass
+class RunResult:
+    strategy: str
+    participant: int
+    run: int
+    """The run's number in its participant's session, from 1."""
+    collisions: int
+    contacts: int
+    """Collision events (one a touching pair of links): several can make one collision."""
+    safety_stops: int
+    cycle_time_s: float
+    finished: bool
+    robot_apples: int = 0
+    """Apples the robot put in its buffers during the run (the twin's count at each reset press)."""
+    start_s: float = 0.0
+    wall_s: float = 0.0
+    """Wall-clock seconds the run took."""
+    perception: str = "oracle"
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def episodes(times_s: list[float], gap_s: float = EPISODE_GAP_S) -> int:
+    """How many episodes the sorted-or-not event times make, when events less than ``gap_s`` apart belong
+    to one (a gap of exactly ``gap_s`` starts a new one)."""
+    n, last = 0, None
+    for t in sorted(times_s):
+        if last is None or t - last >= gap_s:
+            n += 1
+        last = t
+    return n
+
+
+@dataclass
+class Session:
+    """One participant's session of consecutive runs, fed with events as they come."""
+
+    strategy: str
+    participant: int
+    max_run_s: float
+    perception: str = "oracle"
+    seed: int = 0
+    episode_gap_s: float = EPISODE_GAP_S
+    results: list[RunResult] = field(default_factory=list)
+    run_start_s: float | None = None
+    _contacts: list[float] = field(default_factory=list)
+    _stops: int = 0
+    _flags: dict[str, str] = field(default_factory=dict)
+    _wall_start: float = 0.0
+    _robot_apples: int = 0
+
+    @property
+    def run(self) -> int:
+        return len(self.results) + 1
+
+    def start(self, now_s: float, wall_s: float) -> None:
+        """The session's first tick: run 1 starts."""
+        if self.run_start_s is None:
+            self.run_start_s = now_s
+            self._wall_start = wall_s
+
+    def on_collision(self, t_s: float) -> None:
+        if self.run_start_s is not None:
+            self._contacts.append(t_s)
+
+    def on_flag(self, arm: str, flag: str) -> None:
+        if self.run_start_s is None:
+            return
+        if flag == "STOP" and self._flags.get(arm) != "STOP":
+            self._stops += 1
+        self._flags[arm] = flag
+
+    def on_reset(self, t_s: float, wall_s: float, *, finished: bool, robot_apples: int = 0) -> RunResult | None:
+        """A reset press, with the apples in the robot's buffers then; the run's result when it ended the run."""
+        if self.run_start_s is None:
+            return None
+        self._robot_apples += max(0, robot_apples)
+        if not finished:
+            return None
+        return self._close(t_s, wall_s, finished=True)
+
+    def cut_off(self, now_s: float, wall_s: float) -> RunResult | None:
+        """The current run's result, unfinished, when it has run ``max_run_s``; else None."""
+        if self.run_start_s is None or now_s - self.run_start_s < self.max_run_s:
+            return None
+        return self._close(now_s, wall_s, finished=False)
+
+    def _close(self, t_s: float, wall_s: float, *, finished: bool) -> RunResult:
+        r = RunResult(
+            strategy=self.strategy, participant=self.participant, run=self.run,
+            collisions=episodes(self._contacts, self.episode_gap_s), contacts=len(self._contacts),
+            safety_stops=self._stops, cycle_time_s=t_s - self.run_start_s, finished=finished,
+            robot_apples=self._robot_apples, start_s=self.run_start_s, wall_s=wall_s - self._wall_start,
+            perception=self.perception, seed=self.seed,
+        )  # fmt: skip
+        self.results.append(r)
+        self.run_start_s, self._wall_start = t_s, wall_s
+        self._contacts, self._stops, self._robot_apples = [], 0, 0
+        return r

@@ -1,0 +1,139 @@
+"""The picking experiment's report: per strategy the runs' KPIs, the reductions, the tests, the box plots.
+
+Consumes the runs' ``RunResult``s and the settings; produces the summary dict (the JSON report), the
+box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and the markdown report.
+
+- ``reduction_vs_X``: 1 - (collisions with intent) / (collisions with X), over all their runs (None when
+  X had none);
+- ``p_value_vs_X``: the two-sided Wilcoxon rank-sum test of intent's collisions per run against X's (as
+  HIP §IV.D), with ``cycle_time_p_value_vs_X`` the same for cycle times;
+- unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from services.experiment.kpi import RunResult
+
+TARGETS = {"reduction_vs_tracking_min": 0.38, "reduction_vs_detection_min": 0.70, "p_value_max": 0.05}
+
+
+def _ranksum(a: list[float], b: list[float]) -> float | None:
+    if not a or not b:
+        return None
+    from scipy.stats import ranksums
+
+    if len(set(a) | set(b)) == 1:
+        return 1.0  # every value the same: no evidence of a difference
+    return float(ranksums(a, b).pvalue)
+
+
+def _reduction(ours: list[int], theirs: list[int]) -> float | None:
+    return None if sum(theirs) == 0 else 1.0 - sum(ours) / sum(theirs)
+
+
+def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None = None) -> dict:
+    by: dict[str, list[RunResult]] = {s: [] for s in settings["strategies"]}
+    for r in sorted(results, key=lambda r: (r.participant, r.run)):
+        by.setdefault(r.strategy, []).append(r)
+    strategies = {}
+    for name, runs in by.items():
+        cycle = [r.cycle_time_s for r in runs]
+        strategies[name] = {
+            "runs": len(runs),
+            "finished": sum(r.finished for r in runs),
+            "participants": sorted({r.participant for r in runs}),
+            "collisions": [r.collisions for r in runs],
+            "cycle_time_s": [round(c, 3) for c in cycle],
+            "safety_stops": [r.safety_stops for r in runs],
+            "robot_apples": [r.robot_apples for r in runs],
+            "collisions_total": int(sum(r.collisions for r in runs)),
+            "collisions_mean": float(np.mean([r.collisions for r in runs])) if runs else None,
+            "cycle_time_median_s": float(np.median(cycle)) if runs else None,
+        }
+    out = {"strategies": strategies, "perception": settings["perception"], "settings": settings}
+    intent = by.get("intent", [])
+    for other in ("tracking", "detection"):
+        theirs = by.get(other, [])
+        ok = bool(intent) and bool(theirs)
+        out[f"reduction_vs_{other}"] = _reduction([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None
+        out[f"p_value_vs_{other}"] = _ranksum([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None
+        out[f"cycle_time_p_value_vs_{other}"] = (
+            _ranksum([r.cycle_time_s for r in intent], [r.cycle_time_s for r in theirs]) if ok else None)
+    if intent and by.get("detection"):
+        out["intent_cycle_time_not_longer_than_detection"] = (
+            strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
+    out["targets"] = TARGETS
+    if wall_s is not None:
+        out["wall_s"] = wall_s
+    return out
+
+
+def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
+    """Box plots of collisions and cycle time per strategy; their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in summary["strategies"] if summary["strategies"][n]["runs"]]
+    paths = {}
+    for key, label, file in (("collisions", "collisions per run", "collisions.png"),
+                             ("cycle_time_s", "cycle time per run (s)", "cycle_time.png")):  # fmt: skip
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.boxplot([summary["strategies"][n][key] for n in names], tick_labels=names)
+        ax.set_ylabel(label)
+        ax.set_title(f"{label}, {summary['perception']} perception")
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = out_dir / file
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths[key] = str(path)
+    return paths
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def markdown(summary: dict, plots: dict[str, str]) -> str:
+    s = summary["settings"]
+    lines = [
+        "# Collaborative picking experiment", "",
+        f"{len(s['participants'])} simulated participants (twin participants {s['participants'][0]}-{s['participants'][-1]}, "
+        f"never seen by the intent model) x {s['runs']} runs x {len(s['strategies'])} strategies, 10 apples a run, in "
+        f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; runs cut off at "
+        f"{s['max_run_s']:.0f} s of simulated time.", "",
+        "| strategy | runs | finished | collisions (total) | collisions / run (mean) | safety stops / run | "
+        "robot apples / run | cycle time median (s) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]  # fmt: skip
+    for name, st in summary["strategies"].items():
+        if not st["runs"]:
+            continue
+        lines.append(
+            f"| {name} | {st['runs']} | {st['finished']} | {st['collisions_total']} | {_fmt(st['collisions_mean'], '.2f')} | "
+            f"{np.mean(st['safety_stops']):.1f} | {np.mean(st['robot_apples']):.1f} | {_fmt(st['cycle_time_median_s'], '.1f')} |"
+        )
+    lines += ["", "| intent against | collision reduction | p (collisions) | p (cycle time) |", "| --- | ---: | ---: | ---: |"]
+    for other in ("tracking", "detection"):
+        red = summary.get(f"reduction_vs_{other}")
+        lines.append(f"| {other} | {'n/a' if red is None else f'{100 * red:.0f}%'} | {_fmt(summary.get(f'p_value_vs_{other}'))} | "
+                     f"{_fmt(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
+    t = summary["targets"]
+    lines += [
+        "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "
+        f"tracking and {100 * t['reduction_vs_detection_min']:.0f}% against detection, p < {t['p_value_max']}, with a median "
+        "cycle time no longer than detection's. p: two-sided Wilcoxon rank-sum over runs.", "",
+        "A collision is a contact episode between the worker and the robot (contacts less than 1 s apart are one); "
+        "each holds the arm in a protective stop before it continues.", "",
+    ]  # fmt: skip
+    for key, path in plots.items():
+        lines.append(f"![{key}]({Path(path).name})")
+    if "wall_s" in summary:
+        lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min."]
+    return "\n".join(lines) + "\n"

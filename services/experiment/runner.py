@@ -1,0 +1,192 @@
+"""One participant's session in the cell: the deploy file's services on the bus, in lockstep, until its runs
+are done.
+
+Consumes the experiment's settings, a strategy and a participant; produces the session's ``RunResult``s
+(``services.experiment.kpi``). The cell is the deploy file's (``deploy/cell.sim.yaml`` by default: the
+same services as ``hrcell up``) without its recorder, brought up by a ``Supervisor`` on a loopback port of
+its own, with these changes: the twin runs in lockstep without rendering (unless the detector needs the
+camera), waiting for intent, safety, arm and task at every step; the participant, the scene seed, the
+task's strategy and the perception's detector are the session's. This process joins the bus as a probe
+and reads the KPIs from the messages the cell publishes: nothing is taken from inside the services.
+
+A session ends after ``runs`` finished runs, after a run that reached ``max_run_s`` of simulated time
+(the rest of the session would start from a state no other strategy saw), or when the cell fails: it
+stops advancing for ``stall_s`` of wall time, or the supervisor gives up on a service. A failed session
+raises ``SessionError`` with the reason and its run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.bus import Bus, BusOptions, free_loopback_endpoint
+from common.deploy import Deployment, load_deployment
+from common.stepclock import StepClock
+from common.supervisor import Supervisor
+from proto import Flag, topics
+from services.experiment.kpi import RunResult, Session
+
+log = logging.getLogger("hrcell.experiment")
+
+STRATEGIES = ("detection", "tracking", "intent")
+LOCKSTEP_SERVICES = ("intent", "safety", "arm", "task")
+LEFT_OUT = ("recorder",)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What an experiment runs; the fields that shape its results (all but ``stall_s``) must match for
+    an interrupted experiment to resume."""
+
+    deploy: str = "deploy/cell.sim.yaml"
+    strategies: tuple[str, ...] = STRATEGIES
+    participants: tuple[int, ...] = tuple(range(16))
+    """The twin's participant numbers (``twin.participant_seed``): 0-15 are the intent model's evaluation
+    participants, never trained on (``services.intent.dataset.eval_participants``)."""
+    runs: int = 4
+    max_run_s: float = 300.0
+    """A run still going after this much simulated time is cut off (unfinished), s."""
+    perception: str = "oracle"
+    seed: int = 0
+    """The scene seed of participant p's session is ``seed * 1000 + p``: the same for every strategy."""
+    lockstep_period_s: float = 0.05
+    stall_s: float = 60.0
+    """A cell that does not advance for this long (wall clock, s) has failed."""
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.strategies if s not in STRATEGIES]
+        if bad or not self.strategies:
+            raise ValueError(f"strategies must be among {', '.join(STRATEGIES)}, not {list(self.strategies)}")
+        if not self.participants or any(p < 0 for p in self.participants):
+            raise ValueError(f"participants must be numbers 0 or more, not {list(self.participants)}")
+        if self.runs < 1:
+            raise ValueError(f"runs must be 1 or more, not {self.runs}")
+        if self.max_run_s <= 0:
+            raise ValueError(f"max_run_s must be above 0, not {self.max_run_s}")
+        if self.perception not in ("oracle", "classical"):
+            raise ValueError(f"perception must be oracle or classical, not {self.perception!r}")
+
+    def identity(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("stall_s")
+        d["strategies"], d["participants"] = list(self.strategies), list(self.participants)
+        return d
+
+    def session_seed(self, participant: int) -> int:
+        return self.seed * 1000 + participant
+
+    def overrides(self, strategy: str, participant: int) -> list[str]:
+        waits = ", ".join(LOCKSTEP_SERVICES)
+        return [
+            "twin.mode=lockstep", f"twin.lockstep_services=[{waits}]", f"twin.lockstep_period_s={self.lockstep_period_s}",
+            f"twin.render={'true' if self.perception == 'classical' else 'false'}",
+            f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant)}",
+            f"task.strategy={strategy}", f"perception.detector={self.perception}",
+        ]  # fmt: skip
+
+
+class SessionError(RuntimeError):
+    """A session whose cell failed; ``run_dir`` holds its logs."""
+
+    def __init__(self, reason: str, run_dir: Path):
+        super().__init__(f"{reason} (logs in {run_dir})")
+        self.run_dir = run_dir
+
+
+def deployment_for(settings: Settings, strategy: str, participant: int) -> Deployment:
+    """The deploy file with the session's overrides, without the services left out."""
+    d = load_deployment(settings.deploy, settings.overrides(strategy, participant))
+    missing = [s for s in ("twin", *LOCKSTEP_SERVICES, "planner", "perception") if s not in {x.name for x in d.services}]
+    if missing:
+        raise ValueError(f"{settings.deploy}: the experiment needs the services {', '.join(missing)}")
+    return dataclasses.replace(d, services=tuple(s for s in d.services if s.name not in LEFT_OUT))
+
+
+@dataclass
+class _Probe:
+    session: Session
+    clock: StepClock = field(default_factory=StepClock)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    advanced_at: float = field(default_factory=time.monotonic)
+    last_step: int = -1
+
+    def on_clock(self, key: str, tick) -> None:
+        self.clock.on_clock(key, tick)
+        if tick.mode == "lockstep" and tick.step != self.last_step:
+            with self.lock:
+                self.last_step = tick.step
+                self.advanced_at = time.monotonic()
+                self.session.start(self.clock.now_s, time.monotonic())
+
+    def on_collision(self, key: str, msg) -> None:
+        with self.lock:
+            self.session.on_collision(self.clock.time_of(msg.header))
+
+    def on_safety(self, key: str, msg) -> None:
+        with self.lock:
+            for arm in msg.arms:
+                self.session.on_flag(arm.arm, "STOP" if arm.flag == Flag.STOP else str(arm.flag))
+
+    def on_reset(self, key: str, msg) -> None:
+        with self.lock:
+            self.session.on_reset(self.clock.time_of(msg.header), time.monotonic(), finished=msg.finished,
+                                  robot_apples=msg.robot_apples)  # fmt: skip
+
+
+def run_session(settings: Settings, strategy: str, participant: int, run_dir: Path,
+                on_run: Callable[[RunResult], None] | None = None, stop: threading.Event | None = None) -> list[RunResult]:  # fmt: skip
+    """Bring the cell up for one participant and strategy, and return its runs' results."""
+    d = deployment_for(settings, strategy, participant)
+    endpoint = free_loopback_endpoint()
+    section = d.bus_for("local")
+    sup = Supervisor(d, run_dir=run_dir, bus_options=dataclasses.replace(section.supervisor_options(), listen=[endpoint]))
+    session = Session(strategy, participant, settings.max_run_s, perception=settings.perception,
+                      seed=settings.session_seed(participant))  # fmt: skip
+    probe = _Probe(session)
+    halt = threading.Event()
+    codes: list[int] = []
+    thread = threading.Thread(target=lambda: codes.append(sup.run(stop=halt)), name="experiment-cell", daemon=True)
+    thread.start()
+    reported = 0
+    try:
+        with Bus(BusOptions(connect=[endpoint], listen=["tcp/127.0.0.1:0"]), cell=d.cell, service="experiment") as bus:
+            subs = [
+                bus.subscribe_stream(topics.CLOCK, "twin", callback=probe.on_clock),
+                bus.subscribe_stream(topics.COLLISION, "twin", callback=probe.on_collision),
+                bus.subscribe_stream(topics.RESET, "twin", callback=probe.on_reset),
+                bus.subscribe_stream(topics.SAFETY, "safety", callback=probe.on_safety),
+            ]
+            probe.advanced_at = time.monotonic() + 120.0  # bringing the cell up takes a while; then stall_s applies
+            while True:
+                if stop is not None and stop.is_set():
+                    break
+                time.sleep(0.2)
+                with probe.lock:
+                    cut = session.cut_off(probe.clock.now_s, time.monotonic()) if probe.clock.active else None
+                    results = list(session.results)
+                    stalled = time.monotonic() - probe.advanced_at
+                for r in results[reported:]:
+                    reported += 1
+                    if on_run is not None:
+                        on_run(r)
+                if cut is not None or len(results) >= settings.runs:
+                    break
+                if not thread.is_alive():
+                    raise SessionError(f"the cell stopped (supervisor exit code {codes[0] if codes else '?'})", sup.run_dir)
+                if stalled > settings.stall_s:
+                    raise SessionError(f"the lockstep clock has not advanced for {stalled:.0f} s (step {probe.last_step})", sup.run_dir)
+            for sub in subs:
+                sub.close()
+    finally:
+        halt.set()
+        thread.join(60)
+    if sup.failed and len(session.results) < settings.runs and not (session.results and not session.results[-1].finished):
+        if stop is None or not stop.is_set():
+            raise SessionError("a service failed", sup.run_dir)
+    return session.results[: settings.runs]

@@ -1,0 +1,65 @@
+"""``hrcell experiment picking`` as a user runs it: the three strategies through the services on the bus
+(``--quick``), the report it writes, resuming from its finished sessions, and refused settings."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(600)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def experiment(*args: str, timeout_s: float = 500.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "common.cli", "experiment", "picking", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_and_resumes(tmp_path: Path) -> None:
+    out, folder = tmp_path / "out.json", tmp_path / "exp"
+    r = experiment("--quick", "--json", out, "--out", folder)
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads(out.read_text())
+    assert report["perception"] == "oracle" and report["failures"] == []
+    for name in ("detection", "tracking", "intent"):
+        st = report["strategies"][name]
+        assert st["runs"] == 1 and st["participants"] == [0]
+        assert len(st["collisions"]) == 1 and st["collisions"][0] >= 0
+        # A run lasts until every apple is in a buffer, or is cut off at 90 s of simulated time.
+        assert len(st["cycle_time_s"]) == 1 and 5.0 < st["cycle_time_s"][0] <= 91.0
+        assert st["finished"] == (st["cycle_time_s"][0] < 90.0)
+    for key in ("reduction_vs_tracking", "reduction_vs_detection", "p_value_vs_tracking", "p_value_vs_detection"):
+        assert key in report
+    for path in report["plots"].values():
+        assert Path(path).read_bytes()[:4] == b"\x89PNG"
+    assert "| intent | 1 |" in (folder / "report.md").read_text()
+    # Every session's cell left its run folder, and the services stopped cleanly.
+    cells = sorted((folder / "cells").iterdir())
+    assert len(cells) == 3 and all(json.loads((c / "run.json").read_text())["ok"] for c in cells)
+    lines = (folder / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+
+    # Run again: every session is done, so nothing runs and the same results come out.
+    again = experiment("--quick", "--json", out, "--out", folder, timeout_s=60.0)
+    assert again.returncode == 0, again.stderr
+    assert "3 of 3 sessions done" in again.stdout and "starting the cell" not in again.stdout
+    assert json.loads(out.read_text())["strategies"] == report["strategies"]
+
+    # Other settings in the same folder are refused with the reason.
+    other = experiment("--quick", "--runs", "2", "--out", folder, timeout_s=60.0)
+    assert other.returncode != 0 and "other settings (runs)" in other.stderr
+
+
+@pytest.mark.parametrize("args, reason", [
+    (["--strategies", "detection,psychic"], "strategies must be among detection, tracking, intent"),
+    (["--participants", "a-b"], "participants are numbers and ranges"),
+    (["--runs", "0"], "runs must be 1 or more"),
+])  # fmt: skip
+def test_bad_settings_are_refused_with_the_reason(tmp_path: Path, args, reason) -> None:
+    r = experiment(*args, "--out", tmp_path / "exp", timeout_s=60.0)
+    assert r.returncode == 2 and reason in r.stderr, r.stderr

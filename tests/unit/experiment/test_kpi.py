@@ -1,0 +1,42 @@
+"""The experiment's KPIs from a session's events: contact episodes, safety stops, cycle times, cut-offs."""
+
+from __future__ import annotations
+
+from services.experiment.kpi import Session, episodes
+
+
+def test_contacts_less_than_the_gap_apart_are_one_collision():
+    assert episodes([]) == 0
+    assert episodes([5.0]) == 1
+    assert episodes([5.0, 5.2, 5.9, 6.8]) == 1  # each within 1 s of the one before
+    assert episodes([5.0, 6.0]) == 2  # exactly the gap: a new one
+    assert episodes([9.0, 1.0, 1.5]) == 2  # order does not matter
+
+
+def test_a_session_splits_its_events_into_runs_at_the_resets_that_end_them():
+    s = Session("intent", 3, max_run_s=300.0)
+    s.on_collision(1.0)  # before the first tick: not counted
+    s.start(10.0, wall_s=100.0)
+    s.on_collision(12.0)
+    s.on_collision(12.4)
+    s.on_flag("left", "GO")
+    s.on_flag("left", "STOP")
+    s.on_flag("left", "STOP")  # still the same stop
+    s.on_flag("right", "STOP")
+    s.on_flag("left", "SLOW")
+    s.on_flag("left", "STOP")
+    assert s.on_reset(40.0, 110.0, finished=False, robot_apples=6) is None  # the worker empties the robot's buffers
+    s.on_collision(45.0)
+    r1 = s.on_reset(70.0, 120.0, finished=True, robot_apples=2)
+    assert (r1.run, r1.collisions, r1.contacts, r1.safety_stops, r1.robot_apples) == (1, 2, 3, 3, 8)
+    assert r1.cycle_time_s == 60.0 and r1.finished and r1.wall_s == 20.0 and r1.participant == 3
+    r2 = s.on_reset(100.0, 130.0, finished=True, robot_apples=1)
+    assert (r2.run, r2.collisions, r2.safety_stops, r2.robot_apples, r2.cycle_time_s) == (2, 0, 0, 1, 30.0)
+
+
+def test_a_run_that_does_not_end_is_cut_off_unfinished_at_max_run_s():
+    s = Session("tracking", 0, max_run_s=90.0)
+    s.start(0.0, wall_s=0.0)
+    assert s.cut_off(89.9, 10.0) is None
+    r = s.cut_off(90.0, 10.0)
+    assert r is not None and not r.finished and r.cycle_time_s == 90.0 and s.results == [r]

@@ -1,0 +1,54 @@
+"""The experiment report: reductions and Wilcoxon rank-sum p-values against hand-computed values, the
+markdown table and the box plots."""
+
+from __future__ import annotations
+
+import math
+
+from services.experiment.kpi import RunResult
+from services.experiment.report import box_plots, markdown, summarise
+
+SETTINGS = {"strategies": ["detection", "tracking", "intent"], "participants": [0, 1], "runs": 2, "max_run_s": 300.0,
+            "perception": "oracle", "deploy": "deploy/cell.sim.yaml", "seed": 0, "lockstep_period_s": 0.05}
+
+
+def runs(strategy, collisions, cycles):
+    return [RunResult(strategy, k // 2, k % 2 + 1, c, c, 0, t, True) for k, (c, t) in enumerate(zip(collisions, cycles))]
+
+
+RESULTS = (runs("intent", [0, 0, 1, 0], [60, 62, 58, 61]) + runs("tracking", [2, 1, 3, 2], [60, 63, 59, 64])
+           + runs("detection", [4, 5, 3, 4], [55, 57, 56, 58]))
+
+
+def test_the_reductions_and_p_values_are_those_computed_by_hand():
+    s = summarise(RESULTS, SETTINGS)
+    assert s["strategies"]["intent"]["collisions"] == [0, 0, 1, 0]
+    assert abs(s["reduction_vs_tracking"] - (1 - 1 / 8)) < 1e-12
+    assert abs(s["reduction_vs_detection"] - (1 - 1 / 16)) < 1e-12
+    # Rank sum of intent's 4 runs among 8 against tracking: ties 0,0,0 -> 2; 1,1 -> 4.5: R = 10.5;
+    # z = (R - 4 * 9 / 2) / sqrt(4 * 4 * 9 / 12) (no tie correction, as scipy's ranksums).
+    z = (10.5 - 18.0) / math.sqrt(12.0)
+    assert abs(s["p_value_vs_tracking"] - math.erfc(abs(z) / math.sqrt(2))) < 1e-9
+    # Against detection every intent run is lower: R = 10, z = -8 / sqrt(12).
+    assert abs(s["p_value_vs_detection"] - math.erfc(8 / math.sqrt(12) / math.sqrt(2))) < 1e-9
+    assert s["strategies"]["intent"]["cycle_time_median_s"] == 60.5
+    assert s["intent_cycle_time_not_longer_than_detection"] is False  # 60.5 s against 56.5 s
+    assert s["perception"] == "oracle"
+
+
+def test_no_collisions_anywhere_gives_no_reduction_and_no_evidence():
+    same = runs("intent", [0, 0], [50, 50]) + runs("tracking", [0, 0], [50, 50])
+    s = summarise(same, {**SETTINGS, "strategies": ["tracking", "intent"]})
+    assert s["reduction_vs_tracking"] is None and s["p_value_vs_tracking"] == 1.0
+    assert s["reduction_vs_detection"] is None and s["p_value_vs_detection"] is None
+
+
+def test_the_markdown_report_and_the_box_plots(tmp_path):
+    s = summarise(RESULTS, SETTINGS, wall_s=600.0)
+    plots = box_plots(s, tmp_path)
+    assert set(plots) == {"collisions", "cycle_time_s"}
+    for path in plots.values():
+        assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    text = markdown(s, plots)
+    assert "| intent | 4 | 4 | 1 | 0.25 |" in text
+    assert "| tracking | 88% |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text

@@ -4,7 +4,8 @@ Consumes, on the simulated time base (s): the twin's ``reset`` events (``run``, 
 worker-robot ``collision`` events, and the safety service's flags per arm; produces one ``RunResult`` a
 run (HIP §IV.D): ``collisions``, the worker-robot contact episodes (contacts less than
 ``episode_gap_s`` apart, whichever links touch, are one collision: the robot's protective stop and its
-restart are one each), ``safety_stops`` (an arm's flag turning to STOP), and ``cycle_time_s``, from the
+restart are one each), ``safety_stops`` (an arm's flag turning to STOP, the STOPs of an arm less than
+``episode_gap_s`` apart one), and ``cycle_time_s``, from the
 run's start (the session's first tick, or the reset that ended the run before) to the reset that ended
 it. A run cut off at ``max_run_s`` is kept, marked unfinished, its cycle time the time it ran.
 """
@@ -67,6 +68,7 @@ class Session:
     _contacts: list[float] = field(default_factory=list)
     _stops: int = 0
     _flags: dict[str, str] = field(default_factory=dict)
+    _stop_ended: dict[str, float] = field(default_factory=dict)  # arm -> when its last STOP ended (s)
     _wall_start: float = 0.0
     _robot_apples: int = 0
 
@@ -84,11 +86,15 @@ class Session:
         if self.run_start_s is not None:
             self._contacts.append(t_s)
 
-    def on_flag(self, arm: str, flag: str) -> None:
+    def on_flag(self, arm: str, flag: str, t_s: float) -> None:
+        """An arm's flag at ``t_s``."""
         if self.run_start_s is None:
             return
-        if flag == "STOP" and self._flags.get(arm) != "STOP":
+        was = self._flags.get(arm)
+        if flag == "STOP" and was != "STOP" and t_s - self._stop_ended.get(arm, -1e9) >= self.episode_gap_s:
             self._stops += 1
+        if flag != "STOP" and was == "STOP":
+            self._stop_ended[arm] = t_s
         self._flags[arm] = flag
 
     def on_reset(self, t_s: float, wall_s: float, *, finished: bool, robot_apples: int = 0) -> RunResult | None:

@@ -7,6 +7,8 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
   X had none);
 - ``p_value_vs_X``: the two-sided Wilcoxon rank-sum test of intent's collisions per run against X's (as
   HIP §IV.D), with ``cycle_time_p_value_vs_X`` the same for cycle times;
+- ``safety_stops``: the same reduction and test for the safety stops (HIP counts its collisions as
+  safety stops; with the safety service on, the cell stops before most contacts);
 - unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran.
 """
 
@@ -63,6 +65,10 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
         out[f"p_value_vs_{other}"] = _ranksum([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None
         out[f"cycle_time_p_value_vs_{other}"] = (
             _ranksum([r.cycle_time_s for r in intent], [r.cycle_time_s for r in theirs]) if ok else None)
+        out.setdefault("safety_stops", {})[f"reduction_vs_{other}"] = (
+            _reduction([r.safety_stops for r in intent], [r.safety_stops for r in theirs]) if ok else None)
+        out["safety_stops"][f"p_value_vs_{other}"] = (
+            _ranksum([r.safety_stops for r in intent], [r.safety_stops for r in theirs]) if ok else None)
     if intent and by.get("detection"):
         out["intent_cycle_time_not_longer_than_detection"] = (
             strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
@@ -100,6 +106,10 @@ def _fmt(v, spec: str = ".3f") -> str:
     return "n/a" if v is None else format(v, spec)
 
 
+def _pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.0f}%"
+
+
 def markdown(summary: dict, plots: dict[str, str]) -> str:
     s = summary["settings"]
     lines = [
@@ -119,18 +129,21 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
             f"| {name} | {st['runs']} | {st['finished']} | {st['collisions_total']} | {_fmt(st['collisions_mean'], '.2f')} | "
             f"{np.mean(st['safety_stops']):.1f} | {np.mean(st['robot_apples']):.1f} | {_fmt(st['cycle_time_median_s'], '.1f')} |"
         )
-    lines += ["", "| intent against | collision reduction | p (collisions) | p (cycle time) |", "| --- | ---: | ---: | ---: |"]
+    lines += ["", "| intent against | collision reduction | p (collisions) | safety-stop reduction | p (safety stops) | "
+              "p (cycle time) |", "| --- | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
     for other in ("tracking", "detection"):
-        red = summary.get(f"reduction_vs_{other}")
-        lines.append(f"| {other} | {'n/a' if red is None else f'{100 * red:.0f}%'} | {_fmt(summary.get(f'p_value_vs_{other}'))} | "
-                     f"{_fmt(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
+        red, stops = summary.get(f"reduction_vs_{other}"), summary.get("safety_stops", {})
+        sred = stops.get(f"reduction_vs_{other}")
+        lines.append(f"| {other} | {_pct(red)} | {_fmt(summary.get(f'p_value_vs_{other}'))} | {_pct(sred)} | "
+                     f"{_fmt(stops.get(f'p_value_vs_{other}'))} | {_fmt(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
     t = summary["targets"]
     lines += [
         "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "
         f"tracking and {100 * t['reduction_vs_detection_min']:.0f}% against detection, p < {t['p_value_max']}, with a median "
         "cycle time no longer than detection's. p: two-sided Wilcoxon rank-sum over runs.", "",
         "A collision is a contact episode between the worker and the robot (contacts less than 1 s apart are one); "
-        "each holds the arm in a protective stop before it continues.", "",
+        "each holds the arm in a protective stop before it continues. A safety stop is an arm's flag turning to STOP "
+        "(stops of an arm less than 1 s apart are one).", "",
     ]  # fmt: skip
     for key, path in plots.items():
         lines.append(f"![{key}]({Path(path).name})")

@@ -130,8 +130,9 @@ class _Probe:
 
     def on_safety(self, key: str, msg) -> None:
         with self.lock:
+            t = self.clock.time_of(msg.header)
             for arm in msg.arms:
-                self.session.on_flag(arm.arm, "STOP" if arm.flag == Flag.STOP else str(arm.flag))
+                self.session.on_flag(arm.arm, "STOP" if arm.flag == Flag.STOP else str(arm.flag), t)
 
     def on_reset(self, key: str, msg) -> None:
         with self.lock:

@@ -19,12 +19,14 @@ def test_a_session_splits_its_events_into_runs_at_the_resets_that_end_them():
     s.start(10.0, wall_s=100.0)
     s.on_collision(12.0)
     s.on_collision(12.4)
-    s.on_flag("left", "GO")
-    s.on_flag("left", "STOP")
-    s.on_flag("left", "STOP")  # still the same stop
-    s.on_flag("right", "STOP")
-    s.on_flag("left", "SLOW")
-    s.on_flag("left", "STOP")
+    s.on_flag("left", "GO", 13.0)
+    s.on_flag("left", "STOP", 13.1)
+    s.on_flag("left", "STOP", 13.2)  # still the same stop
+    s.on_flag("right", "STOP", 13.2)
+    s.on_flag("left", "SLOW", 14.0)
+    s.on_flag("left", "STOP", 14.5)  # 0.5 s after the last one ended: the same stop
+    s.on_flag("left", "GO", 15.0)
+    s.on_flag("left", "STOP", 16.0)  # 1 s after: another
     assert s.on_reset(40.0, 110.0, finished=False, robot_apples=6) is None  # the worker empties the robot's buffers
     s.on_collision(45.0)
     r1 = s.on_reset(70.0, 120.0, finished=True, robot_apples=2)

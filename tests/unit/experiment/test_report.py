@@ -51,4 +51,4 @@ def test_the_markdown_report_and_the_box_plots(tmp_path):
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     text = markdown(s, plots)
     assert "| intent | 4 | 4 | 1 | 0.25 |" in text
-    assert "| tracking | 88% |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text
+    assert "| tracking | 88% | 0.030 |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text

@@ -24,6 +24,7 @@ services:
       robot: yumi
       seed: 0
       participant_seed: 1
+      worker_waits_for: [safety, planner, arm, task]   # the start signal: the worker begins with the robot
       camera: {width_px: 320, height_px: 240, rate_hz: 15.0}
 
   - name: perception

@@ -6,8 +6,8 @@ run (HIP §IV.D): ``collisions``, the worker-robot contact episodes (contacts le
 ``episode_gap_s`` apart, whichever links touch, are one collision: the robot's protective stop and its
 restart are one each), ``safety_stops`` (an arm's flag turning to STOP, the STOPs of an arm less than
 ``episode_gap_s`` apart one), and ``cycle_time_s``, from the
-run's start (the session's first tick, or the reset that ended the run before) to the reset that ended
-it. A run cut off at ``max_run_s`` is kept, marked unfinished, its cycle time the time it ran.
+run's start (the worker's start signal, or else the session's first tick; or the reset that ended the run
+before) to the reset that ended it. A run cut off at ``max_run_s`` is kept, marked unfinished, its cycle time the time it ran.
 """
 
 from __future__ import annotations
@@ -81,6 +81,14 @@ class Session:
         if self.run_start_s is None:
             self.run_start_s = now_s
             self._wall_start = wall_s
+
+    def on_start_signal(self, t_s: float, wall_s: float) -> None:
+        """The worker's start signal (a twin waiting for the robot side): run 1 starts now; what came
+        before it is not part of a run."""
+        if self.results:
+            return
+        self.run_start_s, self._wall_start = t_s, wall_s
+        self._contacts, self._stops, self._robot_apples = [], 0, 0
 
     def on_collision(self, t_s: float) -> None:
         if self.run_start_s is not None:

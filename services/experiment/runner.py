@@ -136,6 +136,10 @@ class _Probe:
 
     def on_reset(self, key: str, msg) -> None:
         with self.lock:
+            if msg.reason == "start":
+                self.session.start(self.clock.now_s, time.monotonic())
+                self.session.on_start_signal(self.clock.time_of(msg.header), time.monotonic())
+                return
             self.session.on_reset(self.clock.time_of(msg.header), time.monotonic(), finished=msg.finished,
                                   robot_apples=msg.robot_apples)  # fmt: skip
 

@@ -259,7 +259,8 @@ class RerunLogger:
         self.rec.log("cell/events", rr.TextLog(f"e-stop {word} by {m.header.source}: {m.reason}", level=rr.TextLogLevel.ERROR))
 
     def _reset(self, key: str, m: proto.ResetEvent) -> None:
-        what = f"run {m.run - 1} over, run {m.run} begins" if m.finished else f"run {m.run} goes on" if m.run else ""
+        what = (f"run {m.run} begins" if m.reason == "start" else f"run {m.run - 1} over, run {m.run} begins" if m.finished
+                else f"run {m.run} goes on" if m.run else "")  # fmt: skip
         self.rec.log("cell/events", rr.TextLog(f"reset ({m.reason}){': ' + what if what else ''}"))
 
     def _health(self, key: str, m: proto.Health) -> None:

@@ -21,6 +21,11 @@ class Config:
     """Which simulated participant works at the bench (``twin.worker.population``)."""
     worker: bool = True
     """Whether the simulated worker is in the cell."""
+    worker_waits_for: list[str] = field(default_factory=list)
+    """Services (deploy file names) whose liveliness tokens the worker waits for before starting work:
+    the experiment's start signal, given when the robot side is up (HIP §IV: worker and robot start
+    together). The worker stands at the bench until then; its start is a ``reset`` event with reason
+    ``start``. Empty: the worker starts at once."""
     mode: str = "realtime"
     """realtime: follow the wall clock. lockstep: advance one ``lockstep_period_s`` at a time, each time
     every service in ``lockstep_services`` has answered the clock's step (as fast as they answer)."""

@@ -17,7 +17,6 @@ import numpy as np
 import sapien
 
 import proto
-from common.layout import COLLABORATIVE
 from proto import Header, topics
 from proto.sensors import BODY_JOINTS, HAND_KEYPOINTS
 from proto.topics import Stream
@@ -88,6 +87,7 @@ class TwinCore:
         otherwise, jitters by tens of ms against the 33 ms between tracker frames and makes speeds read
         from successive frames several times too high. None (lockstep): the bus stamps, ``sim_step`` times."""
         self.arms = {side: ArmHardware(self.cell.articulation, self.cell.robot, side) for side in self.cell.robot.arms}
+        self._link_sides = self.cell.robot.link_sides(self.cell.articulation)
         self.robot_links = {link.entity.name for link in self.cell.articulation.links}
         self._rates = {
             "joint_state": _Every(config.joint_state_hz or self.cell.robot.joint_state_hz),
@@ -117,11 +117,19 @@ class TwinCore:
         self.worker_state = None
         self.held: dict[str, int] = {}  # worker hand -> apple id
         self.runs = 1  # the current run (10 apples); the next starts when the worker presses reset after it
+        self.worker_waiting = bool(config.worker_waits_for)  # until the start signal (``start_worker``)
+        self._start_pending = False
         self._touching: dict[tuple[str, str], int] = {}  # contact pair -> last sim time seen (ns)
         if config.worker:
             self._add_worker()
 
     # --- the worker
+    def start_worker(self) -> None:
+        """The start signal: the worker begins at the next step (a ``reset`` event, reason ``start``)."""
+        if self.worker_waiting:
+            self.worker_waiting = False
+            self._start_pending = True
+
     def participant(self) -> Participant:
         return population(self.config.participant_seed + 1, seed=0)[self.config.participant_seed]
 
@@ -139,13 +147,18 @@ class TwinCore:
         out = {}
         for oid, obj in self.cell.objects.items():
             p = np.asarray(obj.entity.pose.p, dtype=float)
-            if oid in held or p[2] > layout.table_height_m + 3 * obj.radius_m:
+            if oid in held or p[2] > layout.table_height_m + 3 * obj.radius_m or self._in_a_buffer(p):
                 continue
-            if layout.intent_name(layout.task_area_of(p)) in COLLABORATIVE and any(
-                a.contains_xy(p[0], p[1]) for a in layout.collaborative_areas()
-            ):
+            # The collaborative areas, and the worker's own (where an apple can end up knocked or dropped).
+            if any(a.contains_xy(p[0], p[1]) for a in layout.areas):
                 out[str(oid)] = p
         return out
+
+    def _in_a_buffer(self, p: np.ndarray) -> bool:
+        layout = self.cell.layout
+        places = [np.asarray(q) for qs in layout.robot_buffers.values() for q in qs]
+        mine = np.asarray(layout.worker_buffer, float)
+        return any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places) or np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
 
     def robot_buffer_count(self) -> int:
         layout = self.cell.layout
@@ -161,8 +174,8 @@ class TwinCore:
         return self.robot_buffer_count() >= capacity
 
     def run_finished(self) -> bool:
-        """Every apple is in a buffer (the worker's or the robot's) or lost off the bench: none on the
-        bench, in a hand or in a gripper. The worker then presses reset and the next run starts
+        """Every apple is in a buffer (the worker's or the robot's) or lost (off the bench, or out of
+        every area): none left to pick, in a hand or in a gripper. The worker then presses reset and the next run starts
         (``_restart``)."""
         layout = self.cell.layout
         if not self.cell.objects or self.held:
@@ -174,7 +187,10 @@ class TwinCore:
             resting = p[2] <= layout.table_height_m + 3 * obj.radius_m
             in_robot_buffer = any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places)
             in_worker_buffer = np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
-            lost = p[2] < layout.table_height_m - LOST_BELOW_M
+            # Lost for the run: off the bench, or pushed out of every area (to the robot's side of the
+            # bench, say), where nobody picks it.
+            lost = p[2] < layout.table_height_m - LOST_BELOW_M or (
+                resting and not any(a.contains_xy(p[0], p[1]) for a in layout.areas))
             if not (lost or (resting and (in_robot_buffer or in_worker_buffer))):
                 return False
         return True
@@ -307,7 +323,7 @@ class TwinCore:
             self._touching[pair] = self.sim_time_ns
             if last is not None and self.sim_time_ns - last < CONTACT_GAP_S * 1e9:
                 continue
-            arm = next((side for side in self.arms if robot.startswith(side) or robot.endswith(f"_{side[0]}")), "")
+            arm = self._link_sides.get(robot, "")
             yield Out(
                 topics.COLLISION,
                 proto.CollisionEvent(
@@ -363,7 +379,11 @@ class TwinCore:
         """Advance one physics step; return the messages due at the new time."""
         out: list[Out] = []
         now = self.sim_time_ns
-        if self.worker is not None and self._rates["worker"].due(now):
+        if self._start_pending:
+            self._start_pending = False
+            out.append(Out(topics.RESET, proto.ResetEvent(header=self._header(), reason="start", run=self.runs,
+                                                          robot_apples=self.robot_buffer_count())))  # fmt: skip
+        if self.worker is not None and not self.worker_waiting and self._rates["worker"].due(now):
             out.extend(self._worker_step(self._rates["worker"].period_ns / 1e9))
         for arm in self.arms.values():
             arm.before_step(self.dt_s)

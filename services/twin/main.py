@@ -49,6 +49,7 @@ class Twin(Service[Config]):
         self._commands: collections.deque[proto.Message] = collections.deque(maxlen=1024)
         self._answered: dict[str, int] = {}
         self._answers = threading.Condition()
+        self._alive: set[str] = set()
 
     def _on_step_done(self, key: str, msg: proto.StepDone) -> None:
         with self._answers:
@@ -63,6 +64,20 @@ class Twin(Service[Config]):
         self._subs.append(self.subscribe_input("step_done", callback=self._on_step_done))
         if self.config.mode == "lockstep" and self.config.lockstep_services and self.input_key("step_done") is None:
             raise ValueError("lockstep mode waits for step_done answers: wire the twin's step_done input")
+        if self.core.worker_waiting:
+            self.log.info("the worker waits for %s", ", ".join(self.config.worker_waits_for))
+            self.detail = f"{self._base_detail}; the worker waits for {', '.join(self.config.worker_waits_for)}"
+            self.bus.watch_alive(topics.alive_pattern(self.cell), self._on_alive)
+
+    def _on_alive(self, key: str, up: bool) -> None:
+        parsed = topics.parse_alive_key(key)
+        if parsed is None or parsed[0] != self.cell:
+            return
+        (self._alive.add if up else self._alive.discard)(parsed[1])
+        if self.core.worker_waiting and set(self.config.worker_waits_for) <= self._alive:
+            self.log.info("%s alive: the worker starts", ", ".join(self.config.worker_waits_for))
+            self.detail = self._base_detail
+            self.core.start_worker()
 
     def deactivate(self) -> None:
         for sub in self._subs:

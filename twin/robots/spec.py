@@ -393,21 +393,29 @@ class RobotSpec:
             if max_velocity is not None:
                 joint.set_max_velocity(max_velocity)
 
+    def link_sides(self, robot: Any) -> dict[str, str]:
+        """Each link's arm ("left" or "right": the link hangs below that arm's first joint), or "" for
+        the body."""
+        first_joints = {self.arms[side].joint_names[0]: side for side in ARM_SIDES}
+        out = {}
+        for link in robot.links:
+            side, walk = "", link
+            while walk is not None:
+                if walk.joint is not None and walk.joint.name in first_joints:
+                    side = first_joints[walk.joint.name]
+                    break
+                walk = walk.parent
+            out[link.entity.name] = side
+        return out
+
     def _set_collision_filter(self, robot: Any) -> None:
         global _next_collision_id
         robot_id = _next_collision_id
         _next_collision_id = 0x4000 + (_next_collision_id - 0x4000 + 1) % 0xC000
-        first_joints = {
-            self.arms[side].joint_names[0]: bit for side, bit in (("left", _LEFT_BIT), ("right", _RIGHT_BIT))
-        }
+        sides = self.link_sides(robot)
+        side_bits = {"left": _LEFT_BIT, "right": _RIGHT_BIT, "": _LEFT_BIT | _RIGHT_BIT}  # the body ignores both arms
         for link in robot.links:
-            bits = _LEFT_BIT | _RIGHT_BIT  # the body: ignores both arms
-            walk = link
-            while walk is not None:
-                if walk.joint is not None and walk.joint.name in first_joints:
-                    bits = first_joints[walk.joint.name]
-                    break
-                walk = walk.parent
+            bits = side_bits[sides[link.entity.name]]
             for shape in link.get_collision_shapes():
                 g = list(shape.get_collision_groups())
                 g[0] |= ROBOT_GROUP

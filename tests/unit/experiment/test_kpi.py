@@ -42,3 +42,13 @@ def test_a_run_that_does_not_end_is_cut_off_unfinished_at_max_run_s():
     assert s.cut_off(89.9, 10.0) is None
     r = s.cut_off(90.0, 10.0)
     assert r is not None and not r.finished and r.cycle_time_s == 90.0 and s.results == [r]
+
+
+def test_the_start_signal_begins_run_1_and_what_came_before_is_left_out():
+    s = Session("detection", 1, max_run_s=300.0)
+    s.start(0.0, wall_s=0.0)
+    s.on_collision(1.0)
+    s.on_flag("left", "STOP", 1.0)
+    s.on_start_signal(4.0, 2.0)
+    r = s.on_reset(34.0, 17.0, finished=True, robot_apples=1)
+    assert (r.collisions, r.safety_stops, r.cycle_time_s, r.wall_s, r.robot_apples) == (0, 0, 30.0, 15.0, 1)

@@ -177,3 +177,30 @@ def test_apples_put_down_over_the_tray_take_its_free_places():
     # Away from the tray an apple stays where it was let go.
     elsewhere = np.array([0.0, 0.1, layout.table_height_m + 0.05])
     assert np.allclose(core._put_down(1, elsewhere), elsewhere)
+
+
+def test_a_waiting_worker_stands_still_until_the_start_signal():
+    core = TwinCore(Config(render=False, participant_seed=0, worker_waits_for=["task"]))
+
+    def wrist_after(seconds):
+        resets = []
+        for _ in range(int(seconds * core.config.physics_hz)):
+            resets += [o.msg for o in core.step() if o.stream is topics.RESET]
+        return np.array(core.worker_state.joint("wrist_right")), resets
+
+    before, _ = wrist_after(0.1)
+    still, resets = wrist_after(2.0)
+    assert np.allclose(before, still) and not resets
+    core.start_worker()
+    moved, resets = wrist_after(2.0)
+    assert [(r.reason, r.run, r.finished) for r in resets] == [("start", 1, False)]
+    assert np.linalg.norm(moved - still) > 0.05
+
+
+@pytest.mark.parametrize("robot, links", [
+    ("baxter", {"r_gripper_l_finger": "right", "l_gripper_r_finger_tip": "left", "left_wrist": "left", "torso": ""}),
+    ("yumi", {"gripper_r_finger_l": "right", "gripper_l_finger_r": "left", "yumi_link_3_l": "left", "yumi_body": ""}),
+])  # fmt: skip
+def test_a_contact_names_the_arm_whose_link_was_touched(robot, links):
+    core = TwinCore(Config(render=False, worker=False, robot=robot))
+    assert {name: core._link_sides[name] for name in links} == links

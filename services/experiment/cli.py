@@ -6,10 +6,11 @@ Consumes the settings from the command line; produces, in ``--out`` (default ``r
 under ``cells/``; ``--json PATH`` writes the report there too.
 
 Participant-major order (participant 0 with every strategy, then participant 1, ...), so that a partial
-experiment compares strategies on the same people. An interrupted experiment (Ctrl-C, a crash) resumes
-from its finished sessions when run again with the same settings (a session, one participant with one
-strategy, is rerun whole if it did not finish); other settings in the same folder are refused unless
-``--fresh``.
+experiment compares strategies on the same people. A run cut off (``max_run_s``) ends its session; a new
+one continues the participant's runs. An interrupted experiment (Ctrl-C, a crash) resumes from its
+finished sessions when run again with the same settings (a session interrupted midway is run again);
+other settings in the same folder are refused unless ``--fresh``; ``--report-only`` writes the report of
+what is done.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-run-s", type=float, default=None, help="cut a run off after this much simulated time (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fresh", action="store_true", help="discard the folder's earlier results")
+    p.add_argument("--report-only", action="store_true",
+                   help="write the report of the folder's finished sessions, and run nothing (a partial experiment)")
     p.set_defaults(func=cmd_picking)
     return exp
 
@@ -99,12 +102,14 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
     return results
 
 
+def _mine(results: list[RunResult], strategy: str, participant: int) -> list[RunResult]:
+    return sorted((r for r in results if r.strategy == strategy and r.participant == participant), key=lambda r: r.run)
+
+
 def _complete(results: list[RunResult], settings: Settings, strategy: str, participant: int) -> list[RunResult] | None:
-    """The session's results if it finished (all its runs, or ended by a cut-off run); else None."""
-    mine = sorted((r for r in results if r.strategy == strategy and r.participant == participant), key=lambda r: r.run)
-    if len(mine) >= settings.runs or (mine and not mine[-1].finished):
-        return mine
-    return None
+    """The participant's results with the strategy if all its runs are done; else None."""
+    mine = _mine(results, strategy, participant)
+    return mine if len(mine) >= settings.runs else None
 
 
 def cmd_picking(args: argparse.Namespace) -> int:
@@ -114,15 +119,23 @@ def cmd_picking(args: argparse.Namespace) -> int:
         print(f"hrcell experiment: {exc}", file=sys.stderr)
         return 2
     folder = Path(args.out or ("runs/experiment-picking-quick" if args.quick else "runs/experiment-picking"))
+    if args.report_only and args.fresh:
+        print("hrcell experiment: --report-only reports what is there; --fresh would discard it", file=sys.stderr)
+        return 2
     results = _load(folder, settings, args.fresh)
     sessions = [(p, s) for p in settings.participants for s in settings.strategies]
+    # Kept: whole sessions' runs (a session cut off ends with an unfinished run; the next one continues).
     kept = []
     for p, s in sessions:
-        done = _complete(results, settings, s, p)
-        if done is not None:
-            kept += done
+        mine = _mine(results, s, p)
+        while mine and mine[-1].finished and len(mine) < settings.runs:
+            mine.pop()  # a session interrupted midway is run again from its last cut-off
+        kept += mine
     results = kept
     todo = [(p, s) for p, s in sessions if _complete(results, settings, s, p) is None]
+    if args.report_only:
+        print(f"hrcell experiment: the report of {len(sessions) - len(todo)} of {len(sessions)} sessions ({len(results)} runs)")
+        todo = []
     total_runs = len(sessions) * settings.runs
     if results:
         print(f"hrcell experiment: resuming in {folder}: {len(sessions) - len(todo)} of {len(sessions)} sessions done")
@@ -149,7 +162,12 @@ def cmd_picking(args: argparse.Namespace) -> int:
                       f"{r.wall_s:.0f} s wall ({rtf:.1f}x real time); {len(results)}/{total_runs} runs", flush=True)  # fmt: skip
 
             try:
-                run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop)
+                while not stop.is_set() and (first := len(_mine(results, strategy, participant)) + 1) <= settings.runs:
+                    if first > 1 and not _mine(results, strategy, participant)[-1].finished:
+                        print(f"  run {first - 1} was cut off: a new session goes on from run {first}", flush=True)
+                    got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
+                    if not got:
+                        raise SessionError("the session ended without a run", folder / "cells")
             except SessionError as exc:
                 failures.append(f"participant {participant}, {strategy}: {exc}")
                 print(f"  failed: {exc}", file=sys.stderr, flush=True)
@@ -159,8 +177,10 @@ def cmd_picking(args: argparse.Namespace) -> int:
         stop.set()
         print(f"hrcell experiment: interrupted; {len(results)} runs kept in {results_path}; run again to resume", file=sys.stderr)
         return 130
-    summary = summarise(results, settings.identity(), wall_s=time.monotonic() - started)
+    summary = summarise(results, settings.identity(), wall_s=None if args.report_only else time.monotonic() - started)
     summary["failures"] = failures
+    summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
+    summary["sessions_planned"] = len(sessions)
     summary["plots"] = box_plots(summary, folder)
     (folder / "report.md").write_text(markdown(summary, summary["plots"]))
     text = json.dumps(summary, indent=1) + "\n"

@@ -63,6 +63,8 @@ class Session:
     perception: str = "oracle"
     seed: int = 0
     episode_gap_s: float = EPISODE_GAP_S
+    first_run: int = 1
+    """The number of the session's first run (a session that continues one cut off starts later)."""
     results: list[RunResult] = field(default_factory=list)
     run_start_s: float | None = None
     _contacts: list[float] = field(default_factory=list)
@@ -74,7 +76,7 @@ class Session:
 
     @property
     def run(self) -> int:
-        return len(self.results) + 1
+        return self.first_run + len(self.results)
 
     def start(self, now_s: float, wall_s: float) -> None:
         """The session's first tick: run 1 starts."""

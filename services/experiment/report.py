@@ -147,6 +147,9 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
     ]  # fmt: skip
     for key, path in plots.items():
         lines.append(f"![{key}]({Path(path).name})")
-    if "wall_s" in summary:
+    if summary.get("sessions_done", 0) < summary.get("sessions_planned", 0):
+        lines += ["", f"**Partial**: {summary['sessions_done']} of {summary['sessions_planned']} sessions (a participant "
+                  "with a strategy) are done; `hrcell experiment picking` with the same settings and folder resumes."]
+    if summary.get("wall_s") is not None:
         lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min."]
     return "\n".join(lines) + "\n"

@@ -9,10 +9,13 @@ camera), waiting for intent, safety, arm and task at every step; the participant
 task's strategy and the perception's detector are the session's. This process joins the bus as a probe
 and reads the KPIs from the messages the cell publishes: nothing is taken from inside the services.
 
-A session ends after ``runs`` finished runs, after a run that reached ``max_run_s`` of simulated time
-(the rest of the session would start from a state no other strategy saw), or when the cell fails: it
-stops advancing for ``stall_s`` of wall time, or the supervisor gives up on a service. A failed session
-raises ``SessionError`` with the reason and its run folder.
+A session ends after ``runs`` runs, after a run that reached ``max_run_s`` of simulated time (worker
+and robot can wait on each other for good: the robot holds while a hand it cannot see is near, the
+worker waits for the robot to clear its apple), or when the cell fails: it stops advancing for
+``stall_s`` of wall time, or the supervisor gives up on a service. A session cut off that way is
+continued by a new one, its first run numbered next and its scene seeded anew (``session_seed``), until
+the participant has ``runs`` runs. A failed session raises ``SessionError`` with the reason and its run
+folder.
 """
 
 from __future__ import annotations
@@ -78,15 +81,15 @@ class Settings:
         d["strategies"], d["participants"] = list(self.strategies), list(self.participants)
         return d
 
-    def session_seed(self, participant: int) -> int:
-        return self.seed * 1000 + participant
+    def session_seed(self, participant: int, first_run: int = 1) -> int:
+        return self.seed * 1000 + participant + 100_000 * (first_run - 1)
 
-    def overrides(self, strategy: str, participant: int) -> list[str]:
+    def overrides(self, strategy: str, participant: int, first_run: int = 1) -> list[str]:
         waits = ", ".join(LOCKSTEP_SERVICES)
         return [
             "twin.mode=lockstep", f"twin.lockstep_services=[{waits}]", f"twin.lockstep_period_s={self.lockstep_period_s}",
             f"twin.render={'true' if self.perception == 'classical' else 'false'}",
-            f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant)}",
+            f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant, first_run)}",
             f"task.strategy={strategy}", f"perception.detector={self.perception}",
         ]  # fmt: skip
 
@@ -99,9 +102,9 @@ class SessionError(RuntimeError):
         self.run_dir = run_dir
 
 
-def deployment_for(settings: Settings, strategy: str, participant: int) -> Deployment:
+def deployment_for(settings: Settings, strategy: str, participant: int, first_run: int = 1) -> Deployment:
     """The deploy file with the session's overrides, without the services left out."""
-    d = load_deployment(settings.deploy, settings.overrides(strategy, participant))
+    d = load_deployment(settings.deploy, settings.overrides(strategy, participant, first_run))
     missing = [s for s in ("twin", *LOCKSTEP_SERVICES, "planner", "perception") if s not in {x.name for x in d.services}]
     if missing:
         raise ValueError(f"{settings.deploy}: the experiment needs the services {', '.join(missing)}")
@@ -145,14 +148,17 @@ class _Probe:
 
 
 def run_session(settings: Settings, strategy: str, participant: int, run_dir: Path,
-                on_run: Callable[[RunResult], None] | None = None, stop: threading.Event | None = None) -> list[RunResult]:  # fmt: skip
-    """Bring the cell up for one participant and strategy, and return its runs' results."""
-    d = deployment_for(settings, strategy, participant)
+                on_run: Callable[[RunResult], None] | None = None, stop: threading.Event | None = None,
+                first_run: int = 1) -> list[RunResult]:  # fmt: skip
+    """Bring the cell up for one participant and strategy, and return its runs' results (runs
+    ``first_run`` to ``settings.runs``, or fewer when one is cut off)."""
+    d = deployment_for(settings, strategy, participant, first_run)
     endpoint = free_loopback_endpoint()
     section = d.bus_for("local")
     sup = Supervisor(d, run_dir=run_dir, bus_options=dataclasses.replace(section.supervisor_options(), listen=[endpoint]))
     session = Session(strategy, participant, settings.max_run_s, perception=settings.perception,
-                      seed=settings.session_seed(participant))  # fmt: skip
+                      seed=settings.session_seed(participant, first_run), first_run=first_run)  # fmt: skip
+    wanted = settings.runs - first_run + 1
     probe = _Probe(session)
     halt = threading.Event()
     codes: list[int] = []
@@ -180,7 +186,7 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
                     reported += 1
                     if on_run is not None:
                         on_run(r)
-                if cut is not None or len(results) >= settings.runs:
+                if cut is not None or len(results) >= wanted:
                     break
                 if not thread.is_alive():
                     raise SessionError(f"the cell stopped (supervisor exit code {codes[0] if codes else '?'})", sup.run_dir)
@@ -191,7 +197,7 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
     finally:
         halt.set()
         thread.join(60)
-    if sup.failed and len(session.results) < settings.runs and not (session.results and not session.results[-1].finished):
+    if sup.failed and len(session.results) < wanted and not (session.results and not session.results[-1].finished):
         if stop is None or not stop.is_set():
             raise SessionError("a service failed", sup.run_dir)
-    return session.results[: settings.runs]
+    return session.results[:wanted]

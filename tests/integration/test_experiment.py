@@ -50,6 +50,10 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     assert "3 of 3 sessions done" in again.stdout and "starting the cell" not in again.stdout
     assert json.loads(out.read_text())["strategies"] == report["strategies"]
 
+    # --report-only reports what is there and runs nothing.
+    only = experiment("--quick", "--report-only", "--out", folder, timeout_s=60.0)
+    assert only.returncode == 0 and "the report of 3 of 3 sessions (3 runs)" in only.stdout, only.stderr
+
     # Other settings in the same folder are refused with the reason.
     other = experiment("--quick", "--runs", "2", "--out", folder, timeout_s=60.0)
     assert other.returncode != 0 and "other settings (runs)" in other.stderr

@@ -136,16 +136,17 @@ def cmd_picking(args: argparse.Namespace) -> int:
     if args.report_only:
         print(f"hrcell experiment: the report of {len(sessions) - len(todo)} of {len(sessions)} sessions ({len(results)} runs)")
         todo = []
-    total_runs = len(sessions) * settings.runs
-    if results:
+    elif results:
         print(f"hrcell experiment: resuming in {folder}: {len(sessions) - len(todo)} of {len(sessions)} sessions done")
+    total_runs = len(sessions) * settings.runs
     console = [h for h in logging.getLogger().handlers if isinstance(h, logging.StreamHandler)]
     for h in console:
         h.setLevel(logging.WARNING)  # the sessions' supervisors log to their run folders
     started = time.monotonic()
     stop = threading.Event()
     results_path = folder / "results.jsonl"
-    results_path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in results))  # only the finished sessions
+    if not args.report_only:
+        results_path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in results))  # only the finished sessions
     failures = []
     try:
         for k, (participant, strategy) in enumerate(todo, 1):

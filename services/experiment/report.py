@@ -3,8 +3,8 @@
 Consumes the runs' ``RunResult``s and the settings; produces the summary dict (the JSON report), the
 box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and the markdown report.
 
-- ``reduction_vs_X``: 1 - (collisions with intent) / (collisions with X), over all their runs (None when
-  X had none);
+- ``reduction_vs_X``: 1 - (collisions a run with intent) / (collisions a run with X), means over their
+  runs (None when X had none);
 - ``p_value_vs_X``: the two-sided Wilcoxon rank-sum test of intent's collisions per run against X's (as
   HIP §IV.D), with ``cycle_time_p_value_vs_X`` the same for cycle times;
 - ``safety_stops``: the same reduction and test for the safety stops (HIP counts its collisions as
@@ -34,7 +34,10 @@ def _ranksum(a: list[float], b: list[float]) -> float | None:
 
 
 def _reduction(ours: list[int], theirs: list[int]) -> float | None:
-    return None if sum(theirs) == 0 else 1.0 - sum(ours) / sum(theirs)
+    """1 - our mean per run / their mean per run (means: a partial experiment has unequal runs)."""
+    if not ours or not theirs or sum(theirs) == 0:
+        return None
+    return 1.0 - (sum(ours) / len(ours)) / (sum(theirs) / len(theirs))
 
 
 def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None = None) -> dict:

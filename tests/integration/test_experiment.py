@@ -67,3 +67,14 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
 def test_bad_settings_are_refused_with_the_reason(tmp_path: Path, args, reason) -> None:
     r = experiment(*args, "--out", tmp_path / "exp", timeout_s=60.0)
     assert r.returncode == 2 and reason in r.stderr, r.stderr
+
+
+def test_a_run_cut_off_ends_its_session_and_a_new_one_continues_the_participant_s_runs(tmp_path: Path) -> None:
+    folder = tmp_path / "exp"
+    r = experiment("--participants", "1", "--runs", "2", "--strategies", "detection", "--max-run-s", "12", "--out", folder)
+    assert r.returncode == 0, r.stdout + r.stderr
+    runs = [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines()]
+    # 12 s is too short for any run: each is cut off, and the second comes from a new session, seeded anew.
+    assert [(x["run"], x["finished"]) for x in runs] == [(1, False), (2, False)]
+    assert runs[0]["seed"] != runs[1]["seed"] and all(11.5 < x["cycle_time_s"] < 13.0 for x in runs)
+    assert "a new session goes on from run 2" in r.stdout and len(list((folder / "cells").iterdir())) == 2

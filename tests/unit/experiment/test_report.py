@@ -52,3 +52,9 @@ def test_the_markdown_report_and_the_box_plots(tmp_path):
     text = markdown(s, plots)
     assert "| intent | 4 | 4 | 1 | 0.25 |" in text
     assert "| tracking | 88% | 0.030 |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text
+
+
+def test_reductions_compare_means_per_run_when_strategies_have_unequal_runs():
+    partial = runs("intent", [2], [50]) + runs("tracking", [1, 3, 2, 2], [50, 50, 50, 50])
+    s = summarise(partial, {**SETTINGS, "strategies": ["tracking", "intent"]})
+    assert s["reduction_vs_tracking"] == 0.0  # 2 a run against 2 a run (the totals, 2 against 8, would say 75%)

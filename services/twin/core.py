@@ -180,18 +180,14 @@ class TwinCore:
         layout = self.cell.layout
         if not self.cell.objects or self.held:
             return False
-        places = [np.asarray(p) for ps in layout.robot_buffers.values() for p in ps]
-        mine = np.asarray(layout.worker_buffer, float)
         for obj in self.cell.objects.values():
             p = np.asarray(obj.entity.pose.p, dtype=float)
             resting = p[2] <= layout.table_height_m + 3 * obj.radius_m
-            in_robot_buffer = any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places)
-            in_worker_buffer = np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
             # Lost for the run: off the bench, or pushed out of every area (to the robot's side of the
             # bench, say), where nobody picks it.
             lost = p[2] < layout.table_height_m - LOST_BELOW_M or (
                 resting and not any(a.contains_xy(p[0], p[1]) for a in layout.areas))
-            if not (lost or (resting and (in_robot_buffer or in_worker_buffer))):
+            if not (lost or (resting and self._in_a_buffer(p))):
                 return False
         return True
 

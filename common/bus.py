@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 import zenoh
+import zenoh.ext as zenoh_ext
 
 import proto
 from proto import topics
@@ -215,14 +216,19 @@ class Publisher(Generic[M]):
         self._bus = bus
         self._seq = 0
         sensor = stream.qos is Qos.SENSOR
-        self._pub = bus.session.declare_publisher(
-            key,
+        settings = dict(
             encoding=zenoh.Encoding("application/msgpack").with_schema(schema_of(stream.type)),
             congestion_control=zenoh.CongestionControl.DROP if sensor else zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA if sensor else zenoh.Priority.INTERACTIVE_HIGH,
             express=True,
             reliability=zenoh.Reliability.RELIABLE,
         )
+        if stream.latched:  # the newest sample stays in a cache that late subscribers' history queries read
+            self._pub = zenoh_ext.declare_advanced_publisher(
+                bus.session, key, cache=zenoh_ext.CacheConfig(max_samples=1), publisher_detection=True, **settings
+            )
+        else:
+            self._pub = bus.session.declare_publisher(key, **settings)
 
     def publish(self, msg: M) -> None:
         if type(msg) is not self.stream.type and not isinstance(msg, self.stream.type):
@@ -253,7 +259,9 @@ class Subscriber(Generic[M]):
     Every sample is decoded on arrival; what fails to decode is counted and dropped, so the newest
     *valid* sample is what a reader gets. With ``qos`` SENSOR it holds only the newest undelivered message
     per key; with COMMAND it holds them all in order (up to ``FIFO_DEPTH``, past which the oldest are
-    counted as rejected). With ``callback`` each message is handed over instead of held.
+    counted as rejected). With ``callback`` each message is handed over instead of held. With ``history``
+    it also receives, when it starts and whenever a publisher appears, the newest message that each
+    latched publisher on ``key_expr`` keeps (``Stream.latched``): a late joiner sees the fixed scene.
     """
 
     def __init__(
@@ -263,6 +271,7 @@ class Subscriber(Generic[M]):
         type_: type[M] | None,
         qos: Qos,
         callback: Callable[[str, M], None] | None = None,
+        history: bool = False,
     ):
         self.key_expr = key_expr
         self.type = type_
@@ -278,7 +287,12 @@ class Subscriber(Generic[M]):
         # A key without wildcards names every sample's key: no need to read it off each sample.
         self._fixed_key = key_expr if "*" not in key_expr else None
         bus.stats.track(self)
-        self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
+        if history:
+            self._sub = zenoh_ext.declare_advanced_subscriber(
+                bus.session, key_expr, self._on_sample, history=zenoh_ext.HistoryConfig(detect_late_publishers=True)
+            )
+        else:
+            self._sub = bus.session.declare_subscriber(key_expr, self._on_sample)
 
     def _decode(self, key: str, payload: bytes) -> M | None:
         try:
@@ -374,6 +388,7 @@ class Bus:
             raise ValueError(f"{topics.ALIVE!r} is not a service name: its keys hold liveliness tokens")
         self.stats = BusStats()
         conf = options.to_zenoh() if isinstance(options, BusOptions) else options
+        conf.insert_json5("timestamping/enabled", "true")  # latched publishers order their cache by time
         self.session = zenoh.open(conf)
         self._subscribers: list[Subscriber] = []
         self._declared: list = []
@@ -410,9 +425,10 @@ class Bus:
         *,
         qos: Qos = Qos.COMMAND,
         callback: Callable[[str, M], None] | None = None,
+        history: bool = False,
     ) -> Subscriber[M]:
-        """Messages of ``type_`` (None: any registered type) on ``key_expr``."""
-        sub: Subscriber[M] = Subscriber(self, key_expr, type_, qos, callback)
+        """Messages of ``type_`` (None: any registered type) on ``key_expr``; ``history``: see ``Subscriber``."""
+        sub: Subscriber[M] = Subscriber(self, key_expr, type_, qos, callback, history)
         with self._lock:
             self._subscribers.append(sub)
         return sub
@@ -431,7 +447,7 @@ class Bus:
             key_expr = topics.key(self.cell, service or "*", stream, instance) if service else (
                 f"{topics.ROOT}/{self.cell}/*/{stream.name}/{topics.check_name(instance, 'instance')}"
             )
-        return self.subscribe(key_expr, stream.type, qos=stream.qos, callback=callback)
+        return self.subscribe(key_expr, stream.type, qos=stream.qos, callback=callback, history=stream.latched)
 
     # queries
     def serve(

@@ -199,12 +199,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     rec = open_recording(out)
     logger = RerunLogger(rec, args.image_rate_hz)
     with StopSignal() as stop, _cli_bus(args, "record") as bus:
-        sub = bus.subscribe(topics.cell_pattern(args.cell), None, callback=logger.log)
+        sub = bus.subscribe(topics.cell_pattern(args.cell), None, callback=logger.log, history=True)
         print(f"recording {topics.cell_pattern(args.cell)} to {out}; Ctrl-C stops", file=sys.stderr, flush=True)
         stop.wait(args.duration)
         sub.close()
         rejected = bus.stats.rejected
-    rec.flush()
+    logger.flush()
     rec.disconnect()
     print(f"wrote {out}: {logger.logged} messages logged, {rejected} rejected", file=sys.stderr)
     return 0
@@ -245,7 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     up = sub.add_parser("up", help="start a deploy file's services and supervise them")
     up.add_argument("file", nargs="?", default=DEFAULT_DEPLOY)
-    up.add_argument("--for", dest="duration", type=_positive, default=None, metavar="SECONDS", help="stop after this long")
+    up.add_argument("--for", dest="duration", type=_positive, default=None, metavar="SECONDS",
+                    help="stop after the cell has run this long, counted from when every service is alive, on the "
+                         "twin's simulated clock when there is one (a busy machine runs it slower than real time)")
     up.add_argument("--machine", default=LOCAL, help="start the services of this machine of the deploy file")
     up.add_argument("--run-dir", default=None, help="parent folder of the run folder (default: the file's run_dir)")
     up.add_argument("--hang-timeout", type=_positive, default=10.0, help="kill a service silent this long (s)")

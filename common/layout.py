@@ -147,7 +147,7 @@ PICKING_V1 = Layout(
         "left": _row(0.30, 0.24, _H, 3, 0.085),
         "right": _row(-0.30, 0.24, _H, 3, -0.085),
     },
-    worker_buffer=(0.40, -0.25, _H),
+    worker_buffer=(0.15, -0.27, _H),
     reset_button=(-0.40, -0.25, _H),
     arm_areas={"left": ("A", "BL"), "right": ("BR", "C")},
     robot_base={"baxter": (0.0, 0.70, 0.0), "yumi": (0.0, 0.33, _H)},

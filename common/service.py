@@ -90,7 +90,9 @@ class Service(Generic[C]):
             return None
         if port.stream is None:
             return self.bus.subscribe(key_expr, None, qos=topics.Qos.COMMAND, callback=callback)
-        return self.bus.subscribe(key_expr, port.stream.type, qos=port.stream.qos, callback=callback)
+        return self.bus.subscribe(
+            key_expr, port.stream.type, qos=port.stream.qos, callback=callback, history=port.stream.latched
+        )
 
 
 class _Heartbeat(threading.Thread):

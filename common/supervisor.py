@@ -25,11 +25,46 @@ from common.bus import Bus, BusOptions
 from common.deploy import LOCAL, Deployment, ServiceSpec, reachable
 from common.service import RECORDING_ID_ENV, RUN_DIR_ENV
 from common.signals import StopSignal
-from proto import Health, topics
+from proto import Clock, Health, topics
 
 log = logging.getLogger("hrcell.supervisor")
 
 POLL_S = 0.05
+START_LIMIT_S = 120.0
+"""``run``'s duration counts from when every service is alive, or from this long after the start at the latest."""
+SLOW_CLOCK_LIMIT = 4.0
+"""A duration counted on a simulated clock ends after at most this many times as long on the wall clock
+(a twin slower than that, or one whose clock stopped, is not waited for)."""
+
+
+class CellTime:
+    """The cell's time as ``run`` counts a duration: the simulated clock when the cell has one (the
+    twin's ``clock`` stream: on a machine too busy for real time it runs slower than the wall clock,
+    and the cell does in simulated time what it would do in real time), the wall clock otherwise."""
+
+    def __init__(self) -> None:
+        self._sim_ns: int | None = None
+        self._since: tuple[float, int | None] | None = None  # wall (s), simulated (ns) at the start
+
+    def on_clock(self, key: str, msg: Clock) -> None:
+        self._sim_ns = msg.sim_time_ns
+
+    def start(self, wall_s: float) -> None:
+        self._since = (wall_s, self._sim_ns)
+
+    @property
+    def simulated(self) -> bool:
+        return self._sim_ns is not None
+
+    def elapsed_s(self, wall_s: float) -> float:
+        """Time since ``start``: simulated if a clock has come (counted from its first tick after the
+        start when none had come before), else the wall clock's."""
+        wall0, sim0 = self._since
+        if self._sim_ns is None:
+            return wall_s - wall0
+        if sim0 is None:
+            self._since = (wall0, sim0 := self._sim_ns)
+        return (self._sim_ns - sim0) / 1e9
 
 
 @dataclass
@@ -222,8 +257,31 @@ class Supervisor:
         (self.run_dir / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     # --- main
+    @staticmethod
+    def _ran_for(duration_s: float, cell_time: CellTime, wall_s: float, now: float) -> bool:
+        """Whether the cell has run ``duration_s`` on its clock (said in the log when it has)."""
+        elapsed_s = cell_time.elapsed_s(now)
+        if elapsed_s >= duration_s:
+            if cell_time.simulated:
+                log.info("ran for %.1f s of simulated time in %.1f s (real-time factor %.2f): stopping",
+                         elapsed_s, wall_s, elapsed_s / max(wall_s, 1e-9))  # fmt: skip
+            else:
+                log.info("ran for %.1f s: stopping", wall_s)
+            return True
+        if cell_time.simulated and wall_s >= SLOW_CLOCK_LIMIT * duration_s:
+            log.warning("the cell's clock ran %.1f s of the %.1f s asked for in %.1f s: stopping",
+                        elapsed_s, duration_s, wall_s)  # fmt: skip
+            return True
+        return False
+
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> int:
-        """Run until ``duration_s`` passes, ``stop`` is set, or SIGINT/SIGTERM; return the exit code."""
+        """Run until ``duration_s`` passes, ``stop`` is set, or SIGINT/SIGTERM; return the exit code.
+
+        ``duration_s`` is how long the cell runs once it is up: it counts from the moment every service
+        of this machine is alive (their start-up, seconds for a rendering twin, is not part of it), or
+        from ``START_LIMIT_S`` after the start if that moment has not come by then, on the cell's
+        clock (``CellTime``: simulated time when a twin publishes it, at most ``SLOW_CLOCK_LIMIT``
+        times as long on the wall clock)."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(self.run_dir / "supervisor.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -249,13 +307,26 @@ class Supervisor:
                     Health,
                     callback=self._on_health,
                 )
+                cell_time = CellTime()
+                bus.subscribe(topics.stream_pattern(self.deployment.cell, None, topics.CLOCK), Clock,
+                              callback=cell_time.on_clock)  # fmt: skip
                 for proc in self.procs:
                     self._start(proc)
-                deadline = None if duration_s is None else started + duration_s
+                counting_since = None
                 while not signals.wait(POLL_S):
                     now = time.monotonic()
-                    if deadline is not None and now >= deadline:
-                        log.info("ran for %.1f s: stopping", duration_s)
+                    if duration_s is not None and counting_since is None:
+                        with self._lock:
+                            up = all(p.alive for p in self.procs)
+                        if up:
+                            log.info("every service is alive after %.1f s: running for %.1f s", now - started, duration_s)
+                        elif now - started >= START_LIMIT_S:
+                            log.warning("not every service is alive after %.0f s: running for %.1f s from now",
+                                        START_LIMIT_S, duration_s)  # fmt: skip
+                        if up or now - started >= START_LIMIT_S:
+                            counting_since = now
+                            cell_time.start(now)
+                    if counting_since is not None and self._ran_for(duration_s, cell_time, now - counting_since, now):
                         break
                     with self._lock:
                         self._watch(now)

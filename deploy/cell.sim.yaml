@@ -29,7 +29,10 @@ services:
       seed: 0
       participant_seed: 1
       worker_waits_for: [safety, planner, arm, task]   # the start signal: the worker begins with the robot
-      camera: {width_px: 320, height_px: 240, rate_hz: 15.0}
+      # 2.8 m up, not the default 2.45: from there Baxter's head (its display, 1.9 m up between the
+      # camera and the bench) hid the worker's hands in ~30 % of frames and the robot stopped for them
+      # (an unseen hand counts at 1.6 m/s); from 2.8 m, 6-8 % (robot at home, 40 s of participant 1).
+      camera: {width_px: 320, height_px: 240, rate_hz: 15.0, eye_m: [0.0, 1.0, 2.8]}
 
   - name: perception
     module: services.perception

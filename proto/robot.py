@@ -77,6 +77,9 @@ class Trajectory(Message, tag="hrc/robot/v1/Trajectory"):
     joint_names: list[str] = []
     points: list[TrajectoryPoint] = []
     planner: str = ""
+    tool_path_m: list[tuple[float, float, float]] = []
+    """The tool frame's position (world frame, m) at each of ``points``, where the planner computed it
+    (for viewers: the recorder draws it as the arm's planned path); empty otherwise."""
 
     @property
     def duration_s(self) -> float:

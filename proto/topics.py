@@ -58,10 +58,15 @@ class Stream:
     qos: Qos
     instanced: bool = False
     doc: str = ""
+    latched: bool = False
+    """The publisher keeps its newest message and hands it to a subscriber that joins later (and asks for
+    history): for what changes seldom or never, such as the fixed scene or a camera's intrinsics."""
 
 
-def _stream(name: str, type_: type[Message], qos: Qos, doc: str, *, instanced: bool = False) -> Stream:
-    return Stream(name=name, type=type_, qos=qos, instanced=instanced, doc=doc)
+def _stream(
+    name: str, type_: type[Message], qos: Qos, doc: str, *, instanced: bool = False, latched: bool = False
+) -> Stream:
+    return Stream(name=name, type=type_, qos=qos, instanced=instanced, doc=doc, latched=latched)
 
 
 S, C = Qos.SENSOR, Qos.COMMAND
@@ -71,7 +76,9 @@ RGB = _stream("rgb", Image, S, "colour image, per camera", instanced=True)
 DEPTH = _stream("depth", DepthImage, S, "depth image in mm, per camera", instanced=True)
 SEGMENTATION = _stream("segmentation", SegmentationImage, S, "instance ids, per camera", instanced=True)
 RGBD = _stream("rgbd", RgbdFrame, S, "registered colour and depth, per camera", instanced=True)
-CAMERA_INFO = _stream("camera_info", CameraInfo, S, "intrinsics and extrinsics, per camera", instanced=True)
+CAMERA_INFO = _stream(
+    "camera_info", CameraInfo, S, "intrinsics and extrinsics, per camera", instanced=True, latched=True
+)
 SKELETON = _stream("skeleton", Skeleton, S, "the worker's body joints")
 HAND_KEYPOINTS = _stream("hand_keypoints", HandKeypoints, S, "21 hand keypoints, per hand", instanced=True)
 OBJECTS = _stream("objects", DetectedObjects, S, "objects detected in a camera frame")
@@ -89,7 +96,9 @@ COLLISION = _stream("collision", CollisionEvent, C, "worker-robot contacts")
 ESTOP = _stream("estop", EStopEvent, C, "emergency stop engaged or released")
 RESET = _stream("reset", ResetEvent, C, "the reset button")
 STEP_DONE = _stream("step_done", StepDone, C, "a service has handled a lockstep step")
-SCENE = _stream("scene", SceneState, S, "the cell's bodies as shapes: instance static or moving", instanced=True)
+SCENE = _stream(
+    "scene", SceneState, S, "the cell's bodies as shapes: instance static or moving", instanced=True, latched=True
+)
 del S, C
 
 STREAMS: dict[str, Stream] = {s.name: s for s in globals().values() if isinstance(s, Stream)}

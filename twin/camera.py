@@ -8,13 +8,18 @@ that ``proto.CameraInfo`` uses.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import sapien
 
 from proto import CameraInfo, Header, Pose, SegmentLabel
 from twin.camera_config import CameraConfig
+
+SHADER = "minimal"
+"""The SAPIEN shader pack the camera renders with (see ``CameraTwin``)."""
 
 # SAPIEN's camera frame is x forward, y left, z up; the optical frame is x right, y down, z forward.
 _OPTICAL_FROM_SAPIEN = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -48,6 +53,7 @@ class Frame:
     depth_mm: np.ndarray  # HxW uint16
     ids: np.ndarray  # HxW uint16, 0 for background
     labels: list[SegmentLabel] = field(default_factory=list)
+    waited_s: float = 0.0  # how long the fetch waited for the renderer to finish the picture
 
 
 class CameraTwin:
@@ -56,10 +62,18 @@ class CameraTwin:
     def __init__(self, scene: sapien.Scene, config: CameraConfig):
         self.config = config
         self.scene = scene
-        self.camera = scene.add_camera(
-            config.camera_id, config.width_px, config.height_px, config.fovy_rad, 0.05, config.far_m + 1.0
-        )
-        self.camera.entity.set_pose(look_at(np.array(config.eye_m), np.array(config.target_m)))
+        # SAPIEN's "minimal" shader: one pass, the same colour as its default shader here (ambient and
+        # plain lights, no shadows), and the depth and instance ids in one integer target, in mm, as
+        # a Kinect reports them; about 25 ms less CPU a frame than the default shader on lavapipe.
+        shader_dir = Path(sapien.__file__).parent / "vulkan_shader" / SHADER
+        self.camera = sapien.render.RenderCameraComponent(config.width_px, config.height_px, str(shader_dir))
+        self.camera.set_fovy(config.fovy_rad, compute_x=True)
+        self.camera.near, self.camera.far = 0.05, config.far_m + 1.0
+        mount = sapien.Entity()
+        mount.name = self.camera.name = config.camera_id
+        mount.add_component(self.camera)
+        scene.add_entity(mount)
+        mount.set_pose(look_at(np.array(config.eye_m), np.array(config.target_m)))
 
     def intrinsics(self) -> np.ndarray:
         return np.asarray(self.camera.get_intrinsic_matrix(), dtype=float)
@@ -104,19 +118,24 @@ class CameraTwin:
         self.camera.take_picture()
 
     def finish(self) -> Frame:
-        """Wait for the render that :meth:`start` submitted and convert it."""
-        color = self.camera.get_picture("Color")  # HxWx4 float in [0, 1]
+        """Wait for the render that :meth:`start` submitted and convert it. The wait holds the Python
+        interpreter (SAPIEN keeps the GIL), so a caller with other work fetches once the render is done."""
+        t0 = time.perf_counter()
+        color = self.camera.get_picture("Color")  # HxWx4 float in [0, 1]; waits for the render
+        waited_s = time.perf_counter() - t0
         rgb = np.clip(color[..., :3] * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        position = self.camera.get_picture("Position")  # OpenGL camera frame: depth is -z
-        depth_m = -position[..., 2]
-        valid = (position[..., 3] < 1.0) & (depth_m >= self.config.near_m) & (depth_m <= self.config.far_m)
-        depth_mm = np.where(valid, np.round(depth_m * 1000.0), 0).astype(np.uint16)
-        seg = self.camera.get_picture("Segmentation")  # [..., 1]: the entity's per-scene id
-        ids = seg[..., 1].astype(np.uint16)
+        # x, y, z in mm in the OpenGL camera frame (depth is -z; 0 where nothing was drawn), and the
+        # entity's per-scene id
+        position_segmentation = self.camera.get_picture("PositionSegmentation")
+        depth_mm = -position_segmentation[..., 2]
+        near_mm, far_mm = self.config.near_m * 1000.0, self.config.far_m * 1000.0
+        valid = (depth_mm >= near_mm) & (depth_mm <= far_mm)
+        depth_mm = np.where(valid, depth_mm, 0).astype(np.uint16)
+        ids = position_segmentation[..., 3].astype(np.uint16)
         present = set(np.unique(ids).tolist()) - {0}
         labels = [
             SegmentLabel(id=int(e.per_scene_id), class_name=e.name)
             for e in self.scene.entities
             if e.per_scene_id in present
         ]
-        return Frame(rgb=rgb, depth_mm=depth_mm, ids=ids, labels=labels)
+        return Frame(rgb=rgb, depth_mm=depth_mm, ids=ids, labels=labels, waited_s=waited_s)

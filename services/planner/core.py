@@ -299,6 +299,9 @@ class Planner:
             timed = timing.parameterise(path, arm.max_velocity_rad_s, arm.max_acceleration_rad_s2, speed_scale=speed_scale)
             traj = timing.to_trajectory(timed, arm.side, arm.joint_names, period_s=self.config.sample_period_s,
                                         planner=planner)  # fmt: skip
+            traj.tool_path_m = [
+                tuple(float(v) for v in arm.fk(np.asarray(p.position_rad), world=True).position_m) for p in traj.points
+            ]
             out.append(PlanSegment(name=name, trajectory=traj))
             length += ompl_plan.path_length(path)
             duration += timed.duration_s

@@ -33,20 +33,44 @@ BONES: tuple[tuple[str, str], ...] = (
     ("ankle_right", "foot_right"),
 )  # fmt: skip
 
+SCALAR_FLUSH_S = 0.5
+"""Time series samples are sent to the recording in batches at least this often (s)."""
+
+
+class _Series:
+    """Buffered samples of one time series entity."""
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        self.capture_ns: list[int] = []
+        self.steps: list[int | None] = []
+        self.log_ns: list[int] = []
+        self.values: list[np.ndarray] = []
+        self.rows = 0
+
+
 _IMAGE_TYPES = (proto.Image, proto.DepthImage, proto.SegmentationImage, proto.RgbdFrame)
 
 
 class RerunLogger:
     """Logs each proto message it is given to a rerun RecordingStream."""
 
-    def __init__(self, rec: rr.RecordingStream, image_rate_hz: float = 5.0):
+    def __init__(self, rec: rr.RecordingStream, image_rate_hz: float = 5.0, scalar_flush_s: float = SCALAR_FLUSH_S):
         self.rec = rec
+        self.scalar_flush_s = scalar_flush_s
+        self._series: dict[str, _Series] = {}
+        self._flushed_at = time.monotonic()
+        self._time: tuple[int, int | None] = (0, None)  # the message being logged: capture time (ns), sim step
         self.image_period_s = 1.0 / image_rate_hz if image_rate_hz > 0 else 0.0
         self.logged = 0
         self._lock = threading.Lock()
         self._last_image: dict[str, float] = {}
         self._static_cameras: dict[str, Any] = {}
         self._last_text: dict[str, str] = {}
+        self._areas: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # bench area -> (min, max) corners, from the scene
+        self._drawn_intent: dict[str, str] = {}  # hand -> the area drawn as its destination
         self._handlers: dict[type, Callable[[str, Any], None]] = {
             proto.Image: self._image,
             proto.DepthImage: self._depth,
@@ -90,9 +114,53 @@ class RerunLogger:
                 self.rec.set_time("capture_time", timestamp=np.datetime64(header.capture_time_ns, "ns"))
                 if header.sim_step is not None:
                     self.rec.set_time("sim_step", sequence=header.sim_step)
+                self._time = (header.capture_time_ns, header.sim_step)
             self._handlers[type(msg)](key, msg)
             self.logged += 1
+            if time.monotonic() - self._flushed_at >= self.scalar_flush_s:
+                self._send_series()
         return True
+
+    def flush(self) -> None:
+        """Send the time series still buffered and flush the recording (call before closing it)."""
+        with self._lock:
+            self._send_series()
+        self.rec.flush()
+
+    def _scalar(self, path: str, values) -> None:
+        """One sample of a time series at the current message's times. Samples are buffered and sent
+        as columns (``rr.send_columns``), at most ``scalar_flush_s`` later: the same data as one
+        ``rr.log`` a sample, for a fraction of the CPU (joint states come at 100-250 Hz an arm)."""
+        series = self._series.get(path)
+        if series is None:
+            series = self._series[path] = _Series()
+        capture_ns, step = self._time
+        if series.rows and (step is None) != (series.steps[-1] is None):
+            self._send(path, series)  # a batch has one set of timelines
+        series.capture_ns.append(capture_ns)
+        series.steps.append(step)
+        series.log_ns.append(time.time_ns())
+        row = np.atleast_1d(np.asarray(values, dtype=np.float64))
+        series.values.append(row)
+        series.rows += 1
+
+    def _send_series(self) -> None:
+        for path, series in self._series.items():
+            if series.rows:
+                self._send(path, series)
+        self._flushed_at = time.monotonic()
+
+    def _send(self, path: str, series: _Series) -> None:
+        indexes = [
+            rr.TimeColumn("capture_time", timestamp=np.asarray(series.capture_ns, dtype="datetime64[ns]")),
+            rr.TimeColumn("log_time", timestamp=np.asarray(series.log_ns, dtype="datetime64[ns]")),
+        ]
+        if series.steps[0] is not None:
+            indexes.append(rr.TimeColumn("sim_step", sequence=np.asarray(series.steps, dtype=np.int64)))
+        lengths = [len(v) for v in series.values]
+        columns = rr.Scalars.columns(scalars=np.concatenate(series.values)).partition(lengths)
+        rr.send_columns(path, indexes=indexes, columns=columns, recording=self.rec)
+        series.clear()
 
     def _due(self, key: str) -> bool:
         if self.image_period_s <= 0:
@@ -183,17 +251,37 @@ class RerunLogger:
         if m.probabilities and n and len(m.probabilities) == m.horizon_steps * n:
             last = np.asarray(m.probabilities, dtype=np.float64).reshape(m.horizon_steps, n)[-1]
             for area, p in zip(m.areas, last, strict=True):
-                self.rec.log(f"{base}/p_final/{area}", rr.Scalars(float(p)))
+                self._scalar(f"{base}/p_final/{area}", float(p))
         self._text_on_change(f"{base}/squeezed", f"{m.hand}: {m.squeezed} (now {m.current_area})")
+        self._draw_destination(m.hand, m.squeezed)
+
+    def _draw_destination(self, hand: str, label: str) -> None:
+        """The hand's predicted destination as a box over its bench area (B: both halves, BL and BR), in
+        the hand's colour; nothing while it is non-collaborative or unknown, or before the scene came."""
+        if self._drawn_intent.get(hand) == label:
+            return
+        parts = [c for name, c in self._areas.items() if name == label or (len(label) == 1 and name[:1] == label)]
+        path = f"world/intent/{hand}"
+        if not parts:
+            if hand in self._drawn_intent:
+                self.rec.log(path, rr.Clear(recursive=True))
+                del self._drawn_intent[hand]
+            return
+        lo = np.min([c[0] for c in parts], axis=0)
+        hi = np.max([c[1] for c in parts], axis=0)
+        colour = (60, 140, 255) if hand == "left" else (255, 150, 40)
+        self.rec.log(path, rr.Boxes3D(centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2 + [0.0, 0.0, 0.02]],
+                                      colors=[colour], labels=[f"{hand} -> {label}"]))  # fmt: skip
+        self._drawn_intent[hand] = label
 
     # --- safety and task
     def _safety(self, key: str, m: proto.SafetyState) -> None:
         for a in m.arms:
             base = f"cell/safety/{a.arm}"
-            self.rec.log(f"{base}/min_distance_m", rr.Scalars(a.min_distance_m))
-            self.rec.log(f"{base}/protective_distance_m", rr.Scalars(a.protective_distance_m))
-            self.rec.log(f"{base}/virtual_force_n", rr.Scalars(a.virtual_force_n))
-            self.rec.log(f"{base}/speed_scale", rr.Scalars(a.speed_scale))
+            self._scalar(f"{base}/min_distance_m", a.min_distance_m)
+            self._scalar(f"{base}/protective_distance_m", a.protective_distance_m)
+            self._scalar(f"{base}/virtual_force_n", a.virtual_force_n)
+            self._scalar(f"{base}/speed_scale", a.speed_scale)
             level = rr.TextLogLevel.WARN if a.flag != proto.Flag.GO else rr.TextLogLevel.INFO
             self._text_on_change(f"{base}/flag", f"{a.arm}: {a.flag} {a.level} {a.reason}".strip(), level)
             if a.closest_points_m is not None:
@@ -202,40 +290,42 @@ class RerunLogger:
     def _task_status(self, key: str, m: proto.TaskStatus) -> None:
         for a in m.arms:
             base = f"cell/task/{a.arm}"
-            self.rec.log(f"{base}/phase", rr.Scalars(a.phase))
-            self.rec.log(f"{base}/buffer_count", rr.Scalars(a.buffer_count))
-        self.rec.log("cell/task/objects_remaining", rr.Scalars(m.objects_remaining))
+            self._scalar(f"{base}/phase", a.phase)
+            self._scalar(f"{base}/buffer_count", a.buffer_count)
+        self._scalar("cell/task/objects_remaining", m.objects_remaining)
 
     # --- robot
     def _joint_state(self, key: str, m: proto.JointState) -> None:
         if m.position_rad:
-            self.rec.log(f"cell/robot/{m.arm}/position_rad", rr.Scalars(m.position_rad))
+            self._scalar(f"cell/robot/{m.arm}/position_rad", m.position_rad)
         if m.effort_nm:
-            self.rec.log(f"cell/robot/{m.arm}/effort_nm", rr.Scalars(m.effort_nm))
+            self._scalar(f"cell/robot/{m.arm}/effort_nm", m.effort_nm)
 
     def _joint_command(self, key: str, m: proto.JointCommand) -> None:
         values = m.position_rad if m.mode == "position" else m.velocity_rad_s
         if values:
-            self.rec.log(f"cell/robot/{m.arm}/command_{m.mode}", rr.Scalars(values))
+            self._scalar(f"cell/robot/{m.arm}/command_{m.mode}", values)
 
     def _arm_status(self, key: str, m: proto.ArmStatus) -> None:
         base = f"cell/robot/{m.arm}/execution"
-        self.rec.log(f"{base}/speed_scale", rr.Scalars(m.speed_scale))
-        self.rec.log(f"{base}/progress_s", rr.Scalars(m.progress_s))
+        self._scalar(f"{base}/speed_scale", m.speed_scale)
+        self._scalar(f"{base}/progress_s", m.progress_s)
         self._text_on_change(f"{base}/state", f"{m.state}{': ' + m.reason if m.reason else ''}")
 
     def _gripper_state(self, key: str, m: proto.GripperState) -> None:
-        self.rec.log(f"cell/robot/{m.arm}/gripper/width_m", rr.Scalars(m.width_m))
-        self.rec.log(f"cell/robot/{m.arm}/gripper/force_n", rr.Scalars(m.force_n))
+        self._scalar(f"cell/robot/{m.arm}/gripper/width_m", m.width_m)
+        self._scalar(f"cell/robot/{m.arm}/gripper/force_n", m.force_n)
 
     def _gripper_command(self, key: str, m: proto.GripperCommand) -> None:
-        self.rec.log(f"cell/robot/{m.arm}/gripper/command_width_m", rr.Scalars(m.width_m))
+        self._scalar(f"cell/robot/{m.arm}/gripper/command_width_m", m.width_m)
 
     def _trajectory(self, key: str, m: proto.Trajectory) -> None:
         self.rec.log(
             f"cell/robot/{m.arm}/trajectory",
             rr.TextLog(f"{m.planner or 'trajectory'}: {len(m.points)} points over {m.duration_s:.2f} s"),
         )
+        if len(m.tool_path_m) >= 2:  # the newest plan replaces the one before in the view
+            self.rec.log(f"world/robot/{m.arm}/planned_path", rr.LineStrips3D([m.tool_path_m], radii=0.004))
 
     def _grasp_points(self, key: str, m: proto.GraspPoints) -> None:
         if not m.points:
@@ -265,8 +355,8 @@ class RerunLogger:
 
     def _health(self, key: str, m: proto.Health) -> None:
         base = f"cell/services/{m.service}"
-        self.rec.log(f"{base}/messages_out", rr.Scalars(m.messages_out))
-        self.rec.log(f"{base}/rejected", rr.Scalars(m.rejected))
+        self._scalar(f"{base}/messages_out", m.messages_out)
+        self._scalar(f"{base}/rejected", m.rejected)
         level = rr.TextLogLevel.ERROR if m.state == proto.LifecycleState.ERROR else rr.TextLogLevel.INFO
         self._text_on_change(f"{base}/state", f"{m.service}: {m.state} {m.detail}".strip(), level)
 
@@ -275,6 +365,9 @@ class RerunLogger:
         groups: dict[str, list[proto.Shape]] = {}
         for shape in m.shapes:
             groups.setdefault(shape.group, []).append(shape)
+            if shape.group == "areas" and shape.kind == proto.ShapeKind.BOX and shape.name.startswith("area_"):
+                centre, half = np.asarray(shape.pose.position_m, float), np.asarray(shape.size_m, float)
+                self._areas[shape.name[len("area_"):]] = (centre - half, centre + half)
         for group, shapes in groups.items():
             path = f"world/scene/{group}"
             boxes = [sh for sh in shapes if sh.kind == proto.ShapeKind.BOX]
@@ -314,10 +407,10 @@ class RerunLogger:
                 self.rec.log(f"{path}/links", rr.LineStrips3D(lines, radii=radii, colors=colors), static=m.static)
 
     def _step_done(self, key: str, m: proto.StepDone) -> None:
-        self.rec.log(f"cell/lockstep/{m.header.source}", rr.Scalars(m.step))
+        self._scalar(f"cell/lockstep/{m.header.source}", m.step)
 
     def _clock(self, key: str, m: proto.Clock) -> None:
-        self.rec.log("cell/clock/real_time_factor", rr.Scalars(m.real_time_factor))
+        self._scalar("cell/clock/real_time_factor", m.real_time_factor)
 
 
 def _x_axis(xyzw: tuple[float, float, float, float]) -> np.ndarray:

@@ -40,14 +40,14 @@ class Recorder(Service[Config]):
 
     def activate(self) -> None:
         key_expr = self.input_key("all") or topics.cell_pattern(self.cell)
-        self.sub = self.bus.subscribe(key_expr, None, callback=self.logger.log)
+        self.sub = self.bus.subscribe(key_expr, None, callback=self.logger.log, history=True)
         self.log.info("recording %s to %s", key_expr, self.out)
 
     def deactivate(self) -> None:
         self.sub.close()
 
     def shutdown(self) -> None:
-        self.rec.flush()
+        self.logger.flush()
         self.rec.disconnect()
         self.log.info("wrote %s (%d messages logged)", self.out, self.logger.logged)
 

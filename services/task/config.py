@@ -33,9 +33,10 @@ class Config:
     stops the arms on a stale skeleton anyway)."""
     object_height_tolerance_m: float = 0.03
     """A detected apple counts as on the bench when its centre is this close to resting height."""
-    occupied_hold_s: float = 0.8
+    occupied_hold_s: float = 2.0
     """An area stays occupied this long after the last evidence of a hand in or headed for it (so that a
-    flickering label does not make an arm switch back and forth)."""
+    flickering label does not make an arm switch back and forth: at 0.8 s the default cell's right arm
+    went HOME, GO and SWITCH in turn every 1.5 s while the worker picked beside it)."""
     correction_interval_s: float = 1.5
     """At least this long between two corrective re-plans (SWITCH, AVOID, HOME) of one arm."""
     plan_timeout_s: float = 2.0

@@ -23,18 +23,23 @@ def join_segments(reply: PlanReply) -> Trajectory:
     """The reply's segments one after the other, as one trajectory (a segment's first point, which is the
     previous one's last, is not repeated)."""
     points: list[TrajectoryPoint] = []
+    tool: list[tuple[float, float, float]] = []
     offset = 0.0
     for seg in reply.segments:
         pts = seg.trajectory.points
+        path = seg.trajectory.tool_path_m if len(seg.trajectory.tool_path_m) == len(pts) else []
         for k, p in enumerate(pts):
             if points and k == 0:
                 continue
+            if path:
+                tool.append(path[k])
             points.append(TrajectoryPoint(time_from_start_s=offset + p.time_from_start_s, position_rad=p.position_rad,
                                           velocity_rad_s=p.velocity_rad_s, acceleration_rad_s2=p.acceleration_rad_s2))  # fmt: skip
         if pts:
             offset += pts[-1].time_from_start_s
+    # The tool path goes along only when every segment carried one (it must match the points one to one).
     return Trajectory(header=Header(), arm=reply.arm, joint_names=list(reply.joint_names), points=points,
-                      planner=reply.planner)  # fmt: skip
+                      planner=reply.planner, tool_path_m=tool if len(tool) == len(points) else [])  # fmt: skip
 
 
 class BusMotion:

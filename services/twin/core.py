@@ -24,7 +24,7 @@ from services.twin.config import Config
 from twin import scene_view
 from twin.hardware import ArmHardware
 from twin.occlusion import occluded_joints
-from twin.render import render_error
+from twin.render import lower_priority_of_threads_since, render_error, thread_ids
 from twin.scenes import Cell, build_scene
 from twin.scenes.picking import worker_tray_slots
 from twin.worker import LayoutView, Participant, TrackingNoise, Worker, population
@@ -36,7 +36,22 @@ WORKER_HZ = 30.0  # the body tracker's rate; the motion model is smooth and the 
 CAMERA_READOUT_S = 1.0 / 60.0
 """A frame is rendered from the scene at its capture time and published this much later: the renderer
 works in its own threads meanwhile, in parallel with physics (a real RGB-D camera has tens of ms of
-latency too). The frame's ``capture_time_ns`` and ``sim_step`` are those of the rendered state."""
+latency too). The frame's ``capture_time_ns`` and ``sim_step`` are those of the rendered state.
+
+In real time (``pace_frames``, which the twin service sets when it follows the wall clock), a frame is
+fetched once the renderer has also had ``readout_wall_s`` of wall-clock time for it: fetching holds
+the interpreter until the renderer is done (SAPIEN keeps the GIL), so an early fetch would stop
+physics for the rest of the render. ``readout_wall_s`` adapts to what this machine takes (longer
+after a fetch that had to wait, a little shorter after one that did not), within ``READOUT_WALL_S``.
+A frame that falls due while one is being rendered is taken late, as soon as the renderer is free;
+any more are dropped and counted (``frames_dropped``), as a real camera drops frames: the simulation
+keeps to the wall clock and the camera runs as fast as this machine renders, up to its rate.
+Otherwise (lockstep, or the core stepped on its own) each frame is waited for at its readout, so
+that the frames are the same from run to run."""
+READOUT_WALL_S = (0.03, 0.3)
+"""Bounds of the adaptive wall-clock readout time, s."""
+FETCH_WAITED_S = 0.003
+"""A fetch that took longer than this waited for the renderer: the readout time was too short."""
 WORKER_BUFFER_RADIUS_M = 0.12
 """An apple resting this close (horizontally) to the worker's buffer point is in the worker's tray."""
 LOST_BELOW_M = 0.1
@@ -72,6 +87,7 @@ class TwinCore:
 
     def __init__(self, config: Config, cell_id: str = "sim"):
         self.config = config
+        threads_before_rendering = thread_ids()  # the render device starts threads of its own
         self.render_problem = render_error() if config.render else "rendering turned off in the config"
         self.rendering = config.render and self.render_problem is None
         self.cell: Cell = build_scene(config.scene, robot=config.robot, render=self.rendering, seed=config.seed)
@@ -100,7 +116,12 @@ class TwinCore:
             "scene_static": _Every(0.5),
         }
         self.camera = None
-        self._pending_frame: tuple[Header, int] | None = None
+        self._pending_frame: tuple[Header, int, float] | None = None  # header, sim time, wall time (s)
+        self.pace_frames = False  # fetch frames by the wall clock too (the service in real time)
+        self.readout_wall_s = 0.1  # adapts: see CAMERA_READOUT_S
+        self._frame_late = False  # a frame fell due while one was being rendered: it starts next
+        self.frames_rendered = 0
+        self.frames_dropped = 0  # camera frames due while the previous one was still being rendered
         self._readout_ns = int(CAMERA_READOUT_S * 1e9)
         if self.rendering:
             from twin.camera import CameraTwin
@@ -111,6 +132,11 @@ class TwinCore:
             # its first step (where it would stall the clock and the heartbeat).
             self.scene.update_render()
             self.camera.capture()
+            if config.mode == "realtime":
+                # Real time comes first: the rasterizer draws in the CPU time physics and the cell's
+                # services leave (frames are dropped, not the simulation slowed, when there is none).
+                if n := lower_priority_of_threads_since(threads_before_rendering):
+                    log.info("the renderer's %d threads run at a lower priority than physics", n)
         self.rng = np.random.default_rng(config.seed)
         self.worker: Worker | None = None
         self.worker_body: WorkerBody | None = None
@@ -351,7 +377,14 @@ class TwinCore:
         header = self._header(f"{self.config.camera.camera_id}_optical")
         if not header.capture_time_ns:  # lockstep: when the rendered state was current, not when published
             header.capture_time_ns = time.time_ns()
-        self._pending_frame = (header, self.sim_time_ns)
+        self.frames_rendered += 1
+        self._pending_frame = (header, self.sim_time_ns, time.monotonic())
+
+    def _frame_ready(self, now_ns: int) -> bool:
+        _, rendered_at_ns, started_s = self._pending_frame
+        if now_ns - rendered_at_ns < self._readout_ns:
+            return False
+        return not self.pace_frames or time.monotonic() - started_s >= self.readout_wall_s
 
     def close(self) -> None:
         """Wait for a frame still being rendered: the renderer must not be torn down under a picture in
@@ -361,9 +394,14 @@ class TwinCore:
             self._pending_frame = None
 
     def _finish_frame(self) -> Iterator[Out]:
-        header, _ = self._pending_frame
+        header, _, _ = self._pending_frame
         self._pending_frame = None
         frame = self.camera.finish()
+        lo, hi = READOUT_WALL_S
+        if frame.waited_s > FETCH_WAITED_S:
+            self.readout_wall_s = min(hi, self.readout_wall_s + frame.waited_s)
+        else:
+            self.readout_wall_s = max(lo, self.readout_wall_s * 0.97)
         cid = self.config.camera.camera_id
         copy = msgspec.structs.replace  # each message stamps its own header when published
         yield Out(topics.RGB, proto.Image.from_array(frame.rgb, header=copy(header), camera_id=cid), cid)
@@ -399,10 +437,18 @@ class TwinCore:
             if self._rates["camera_info"].due(now):
                 cid = self.config.camera.camera_id
                 out.append(Out(topics.CAMERA_INFO, self.camera.info(self._header(f"{cid}_optical")), cid))
-            if self._pending_frame is not None and now - self._pending_frame[1] >= self._readout_ns:
+            if self._pending_frame is not None and self._frame_ready(now):
                 out.extend(self._finish_frame())
-            if self._pending_frame is None and self._rates["camera"].due(now):
-                self._start_frame()
+                if self._frame_late:  # a frame fell due meanwhile: take it now, late
+                    self._frame_late = False
+                    self._start_frame()
+            if self._rates["camera"].due(now):
+                if self._pending_frame is None:
+                    self._start_frame()
+                elif self._frame_late:
+                    self.frames_dropped += 1
+                else:
+                    self._frame_late = True
         if self._rates["scene_static"].due(now):
             out.append(Out(topics.SCENE, scene_view.static_shapes(self.cell, self._header()), "static"))
         if self._rates["scene"].due(now):

@@ -158,23 +158,43 @@ class Twin(Service[Config]):
         t0 = time.monotonic()
         sim0 = core.sim_time_ns
         core.wall_epoch_ns = time.time_ns() - sim0
+        core.pace_frames = True
         warned = False
+        dropped = 0
+        wall0 = time.monotonic()
         while not self.stop.is_set():
             self._apply_commands()
             for out in core.step():
                 self._publish(out)
+            if core.frames_dropped != dropped:
+                dropped = core.frames_dropped
+                self._say_how_real_time_goes()
             ahead_s = (core.sim_time_ns - sim0) / 1e9 - (time.monotonic() - t0)
             if ahead_s > 0.002:
                 self.stop.wait(ahead_s)
             elif ahead_s < -MAX_LAG_S:
                 self.slipped_s += -ahead_s
                 self.slips += 1
-                self.detail = f"{self._base_detail}; {self.slipped_s:.1f} s behind real time in {self.slips} slips"
+                self._say_how_real_time_goes()
                 if not warned and self.slipped_s > BEHIND_WARNING_S:
                     self.log.warning("the simulation runs slower than real time: %.1f s slipped so far", self.slipped_s)
                     warned = True
                 t0 = time.monotonic() - (core.sim_time_ns - sim0) / 1e9  # go on from now: no catching up
                 core.wall_epoch_ns = time.time_ns() - core.sim_time_ns
+        sim_s, wall_s = (core.sim_time_ns - sim0) / 1e9, time.monotonic() - wall0
+        self.log.info("simulated %.1f s in %.1f s (real-time factor %.2f, %.1f s slipped); camera: %d frames, "
+                      "%d dropped", sim_s, wall_s, sim_s / max(wall_s, 1e-9), self.slipped_s, core.frames_rendered,
+                      core.frames_dropped)  # fmt: skip
+
+    def _say_how_real_time_goes(self) -> None:
+        """The health detail: how far the simulation has slipped behind the wall clock, and how many
+        camera frames the renderer could not keep up with."""
+        parts = [self._base_detail]
+        if self.slips:
+            parts.append(f"{self.slipped_s:.1f} s behind real time in {self.slips} slips")
+        if self.core.frames_dropped:
+            parts.append(f"{self.core.frames_dropped} camera frames dropped (renderer busy)")
+        self.detail = "; ".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:

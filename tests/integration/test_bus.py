@@ -14,6 +14,7 @@ import zenoh
 import proto
 from common.bus import FIFO_DEPTH, Bus, BusError, BusOptions, BusTimeout
 from proto import topics
+from tests.conftest import endpoint
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -153,6 +154,25 @@ def test_sensor_stream_keeps_only_the_newest_per_key(bus_pair, wait_until):
     right.publish(_joint_state(99, "right"))
     got = sub.recv_with_key(timeout_s=5.0)
     assert got is not None and got[0] == right.key and got[1].position_rad == [99.0]
+
+
+def test_a_latched_stream_hands_its_newest_message_to_a_subscriber_that_joins_later(make_bus, free_port, wait_until):
+    ep = endpoint(free_port())
+    twin = make_bus("twin", listen=[ep])
+    scene = twin.publisher(topics.SCENE, "static")
+    info = twin.publisher(topics.JOINT_STATE, "left")  # not latched: gone once published
+    for i in range(3):
+        scene.publish(proto.SceneState(header=proto.Header(frame_id=f"v{i}")))
+        info.publish(_joint_state(i, "left"))
+    late = make_bus("late", connect=[ep])
+    got: list[tuple[str, str]] = []
+    late.subscribe(topics.cell_pattern(TEST_CELL), None, callback=lambda k, m: got.append((k, m.header.frame_id)), history=True)
+    plain = late.subscribe_stream(topics.JOINT_STATE)
+    assert wait_until(lambda: got, 10.0), "the latched scene never reached the late subscriber"
+    assert got == [(scene.key, "v2")], "only the newest latched message, and nothing unlatched"
+    assert plain.try_recv() is None
+    scene.publish(proto.SceneState(header=proto.Header(frame_id="v3")))
+    assert wait_until(lambda: len(got) == 2, 5.0) and got[1] == (scene.key, "v3"), got
 
 
 def test_command_stream_delivers_every_message_in_order(bus_pair, wait_until):

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
@@ -163,7 +164,7 @@ def test_rerun_logger_has_a_view_for_every_message_type(tmp_path):
     assert set(logger._handlers) == set(ALL_TYPES)
     queries = {t for q in topics.QUERIES.values() for t in (q.request, q.reply)}
     assert set(proto.registry().values()) == set(ALL_TYPES) | queries
-    rec.flush()
+    logger.flush()
     rec.disconnect()
 
 
@@ -176,7 +177,7 @@ def test_rerun_logger_logs_an_example_of_every_message_type(tmp_path):
         msg = valid_example(cls)
         assert logger.log(f"hrc/c/s/{cls.__name__.lower()}", msg) is True, cls.__name__
     assert logger.logged == len(ALL_TYPES)
-    rec.flush()
+    logger.flush()
     rec.disconnect()
     assert verify(path).returncode == 0
     found = entities(path)
@@ -193,6 +194,76 @@ def test_rerun_logger_logs_an_example_of_every_message_type(tmp_path):
         assert expected in found, (expected, sorted(found))
 
 
+def test_a_planned_trajectory_is_drawn_as_its_tool_path_in_the_world(tmp_path):
+    path = tmp_path / "path.rrd"
+    rec = rr.RecordingStream("hrcell-test", recording_id="path")
+    rec.save(str(path))
+    logger = RerunLogger(rec)
+    points = [proto.TrajectoryPoint(time_from_start_s=t, position_rad=[0.0], velocity_rad_s=[0.0], acceleration_rad_s2=[0.0])
+              for t in (0.0, 0.5, 1.0)]  # fmt: skip
+    tool = [(0.3, 0.0, 1.0), (0.3, 0.0, 0.9), (0.3, 0.0, 0.8)]
+    logger.log("hrc/c/task/trajectory", proto.Trajectory(header=proto.Header(), arm="left", joint_names=["j"], points=points,
+                                                          tool_path_m=tool))  # fmt: skip
+    logger.log("hrc/c/task/trajectory", proto.Trajectory(header=proto.Header(), arm="right", joint_names=["j"], points=points))
+    logger.flush()
+    rec.disconnect()
+    found = entities(path)
+    assert "/world/robot/left/planned_path" in found and "/cell/robot/left/trajectory" in found
+    assert "/world/robot/right/planned_path" not in found, "no tool path, nothing to draw"
+
+
+def test_a_hands_predicted_destination_is_drawn_over_its_area_and_cleared_when_there_is_none(tmp_path):
+    path = tmp_path / "intent.rrd"
+    rec = rr.RecordingStream("hrcell-test", recording_id="intent")
+    rec.save(str(path))
+    logger = RerunLogger(rec)
+    areas = {"A": (0.375, 0.125), "BL": (0.125, 0.125), "BR": (-0.125, 0.125)}  # centre x, half x; y +-0.12
+    shapes = [proto.Shape(name=f"area_{n}", group="areas", kind=proto.ShapeKind.BOX, size_m=(hx, 0.12, 0.0005),
+                          pose=proto.Pose(position_m=(cx, 0.0, 0.751))) for n, (cx, hx) in areas.items()]  # fmt: skip
+    logger.log("hrc/c/twin/scene/static", proto.SceneState(header=proto.Header(), static=True, shapes=shapes))
+    logger.log("hrc/c/intent/intent/left", proto.HandIntent(header=proto.Header(), hand="left", squeezed="B"))
+    logger.log("hrc/c/intent/intent/right", proto.HandIntent(header=proto.Header(), hand="right", squeezed="non-collaborative"))
+    logger.flush()
+    rec.disconnect()
+    found = components(path)
+    assert ("/world/intent/left", "Boxes3D:half_sizes") in found
+    assert not any(e == "/world/intent/right" for e, _ in found), "no destination, no box"
+    [chunk] = list(RrdReader(path).stream().filter(content="/world/intent/left").to_chunks())
+    rb = chunk.to_record_batch()
+    [[centre]] = rb.column("Boxes3D:centers").to_pylist()
+    [[half]] = rb.column("Boxes3D:half_sizes").to_pylist()
+    assert np.allclose(centre[:2], (0.0, 0.0), atol=1e-6) and np.allclose(half[:2], (0.25, 0.12), atol=1e-6), "B is BL and BR"
+
+
+def test_time_series_are_batched_but_every_sample_keeps_its_own_times_and_values(tmp_path):
+    path = tmp_path / "series.rrd"
+    rec = rr.RecordingStream("hrcell-test", recording_id="series")
+    rec.save(str(path))
+    logger = RerunLogger(rec, scalar_flush_s=3600.0)  # nothing goes out until flush()
+    t0 = 1_800_000_000_000_000_000
+    for i in range(5):
+        header = proto.Header(capture_time_ns=t0 + i * 10_000_000, sim_step=100 + i)
+        logger.log("hrc/c/twin/joint_state/left", proto.JointState(
+            header=header, arm="left", names=["a", "b"], position_rad=[0.1 * i, -0.1 * i]))  # fmt: skip
+    logger.log("hrc/c/arm/status/left", proto.ArmStatus(header=proto.Header(capture_time_ns=t0), arm="left",
+                                                        state=proto.ExecutionState.IDLE))  # fmt: skip
+    logger.flush()
+    rec.disconnect()
+    rows = []
+    for chunk in RrdReader(path).stream().filter(content="/cell/robot/left/position_rad").to_chunks():
+        rb = chunk.to_record_batch()
+        if "Scalars:scalars" not in rb.schema.names:
+            continue
+        times = rb.column("capture_time").cast("int64").to_pylist()
+        steps = rb.column("sim_step").to_pylist()
+        rows += zip(times, steps, rb.column("Scalars:scalars").to_pylist(), strict=True)
+    rows.sort()
+    assert [t for t, _, _ in rows] == [t0 + i * 10_000_000 for i in range(5)]
+    assert [s for _, s, _ in rows] == [100 + i for i in range(5)]
+    assert np.allclose([v for _, _, v in rows], [[0.1 * i, -0.1 * i] for i in range(5)])
+    assert "/cell/robot/left/execution/progress_s" in entities(path), "a message without a sim step too"
+
+
 def test_rerun_logger_thins_images_to_their_rate(tmp_path):
     rec = rr.RecordingStream("hrcell-test", recording_id="thin")
     rec.save(str(tmp_path / "thin.rrd"))
@@ -202,7 +273,7 @@ def test_rerun_logger_thins_images_to_their_rate(tmp_path):
     assert logger.log("hrc/c/cam/rgb/cam0", image) is False, "a second image within 1 s is thinned out"
     assert logger.log("hrc/c/cam/rgb/cam1", image) is True, "per key"
     assert logger.log("hrc/c/s/joint_state/left", valid_example(proto.JointState)) is True, "only images"
-    rec.flush()
+    logger.flush()
     rec.disconnect()
 
 

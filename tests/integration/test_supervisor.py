@@ -338,6 +338,16 @@ def test_hrcell_up_for_a_while_exits_0(cell_file, spawn):
     assert run_json(run_dir)["services"]["ticker"]["exit_codes"] == [0]
 
 
+def test_hrcell_up_for_counts_from_when_every_service_is_alive(cell_file, spawn):
+    cf = cell_file([ticker(), ticker("slow", configure_s=3.0)])
+    p = spawn([HRCELL, "up", cf.path, "--for", "2"], name="up")
+    assert p.wait(60) == 0, p.out() + p.err()
+    run_dir = find_run_dir(p.out())
+    said = messages(run_dir)
+    assert any(m.startswith("every service is alive after ") and m.endswith("running for 2.0 s") for m in said), said
+    assert run_json(run_dir)["duration_s"] >= 5.0, "the slow start-up is not part of the 2 s"
+
+
 def test_hrcell_up_run_dir_flag_chooses_the_parent_folder(cell_file, spawn, tmp_path):
     cf = cell_file([ticker()])
     elsewhere = tmp_path / "elsewhere"

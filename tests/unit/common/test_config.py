@@ -175,7 +175,8 @@ def test_config_to_dict_of_a_built_config_lists_the_fields_left_at_their_default
         "gains": {}, "filter": {"cutoff_hz": 5.0, "order": 3, "label": "lowpass"},
     }  # fmt: skip
     ticker = config_to_dict(build_config(TickerConfig, {"rate_hz": 5}))
-    assert ticker == {"rate_hz": 5.0, "arms": ["left", "right"], "crash_after_s": 0.0, "hang_after_s": 0.0}
+    assert ticker == {"rate_hz": 5.0, "arms": ["left", "right"], "crash_after_s": 0.0, "hang_after_s": 0.0,
+                      "configure_s": 0.0}
 
 
 def test_the_real_service_configs_build_from_overrides():

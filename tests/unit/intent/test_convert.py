@@ -70,7 +70,7 @@ def recording(tmp_path_factory):
         logger.log("hrc/sim/twin/hand_keypoints/left", proto.HandKeypoints(
             header=Header(capture_time_ns=T0_NS + t), hand="left",
             keypoints=[proto.Keypoint(name="wrist", xyz_m=(0.0, 0.0, 1.0))]))
-    rec.flush()
+    logger.flush()
     rec.disconnect()
     return path
 

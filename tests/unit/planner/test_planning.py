@@ -154,6 +154,7 @@ def test_the_descent_is_a_straight_top_down_line_to_the_target(planner):
     assert reply.success, reply.reason
     descend = np.array([pt.position_rad for pt in reply.segments[1].trajectory.points])
     tips = np.array([p.end_effector(arm, q).position_m for q in descend])
+    assert np.allclose(reply.segments[1].trajectory.tool_path_m, tips, atol=1e-9), "the tool path, for viewers"
     assert np.linalg.norm(tips[-1] - target) < 1e-3
     assert np.linalg.norm(tips[0] - (target + [0, 0, 0.10])) < 1e-3
     assert np.max(np.linalg.norm(tips[:, :2] - target[:2], axis=1)) < p.config.cartesian_tolerance_m + 1e-4

@@ -438,15 +438,17 @@ def generate(participants: Sequence[Participant], frames_per_participant: int = 
              seed: int = 0, *, layout: Layout = PICKING_V1, robot: PhantomRobot = PhantomRobot(),
              worker_hz: float = WORKER_HZ, workers: int = 1,
              progress: Callable[[int, int, dict[str, Any]], None] | None = None,
-             meta: dict[str, Any] | None = None) -> IntentDataset:
+             meta: dict[str, Any] | None = None, camera: CameraConfig | None = None) -> IntentDataset:
     """The dataset of ``participants``, one segment each (segment id = position in ``participants``),
     ``frames_per_participant`` frames each. ``workers`` > 1 simulates participants in that many processes;
     the result is the same whatever ``workers`` is. ``progress(done, total, info)`` is called as each
-    participant finishes. ``meta`` entries are added to the dataset's meta (``generator`` is merged)."""
+    participant finishes. ``meta`` entries are added to the dataset's meta (``generator`` is merged).
+    ``camera``: where the body tracker is (its noise grows with depth); the twin's default if None."""
     people = list(participants)
     if not people:
         raise ValueError("no participants")
-    kwargs = {"layout": layout, "robot": robot, "worker_hz": worker_hz}
+    camera = camera or CameraConfig()
+    kwargs = {"layout": layout, "robot": robot, "worker_hz": worker_hz, "camera": camera}
     jobs = [(i, p, frames_per_participant, seed, kwargs) for i, p in enumerate(people)]
     results: dict[int, tuple[IntentDataset, dict[str, Any], float]] = {}
 
@@ -482,7 +484,7 @@ def generate(participants: Sequence[Participant], frames_per_participant: int = 
         "worker_hz": worker_hz,
         "sampling": "newest tracker frame at or before each 150 ms tick",
         "apples_per_run": APPLES_PER_RUN, "apple_radius_m": APPLE_RADIUS_M,
-        "tracking": {"camera_eye_m": list(CameraConfig().eye_m), "camera_target_m": list(CameraConfig().target_m),
+        "tracking": {"camera_eye_m": list(camera.eye_m), "camera_target_m": list(camera.target_m),
                      "params": asdict(TrackingNoiseParams())},
         "robot": asdict(robot),
     }
@@ -538,6 +540,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=0, metavar="N",
                         help="processes (default: one per CPU, at most one per participant)")
     parser.add_argument("--json", default=None, metavar="PATH", help="write the summary here")
+    parser.add_argument("--camera-from", default=DEFAULT_DEPLOY, metavar="DEPLOY_FILE",
+                        help="take the body tracker's camera from this deploy file's twin (default: %(default)s), "
+                             "so that the tracking noise is the cell's")
+
+
+DEFAULT_DEPLOY = "deploy/cell.sim.yaml"
+
+
+def deploy_camera(path: str) -> CameraConfig:
+    """The camera of the twin in a deploy file (its config's ``camera`` over the defaults); ValueError
+    when the file is invalid or has no twin."""
+    from common.config import build_config
+    from common.deploy import load_deployment
+    from services.twin.config import Config as TwinConfig
+
+    twins = [s for s in load_deployment(path).services if s.module == "services.twin"]
+    if not twins:
+        raise ValueError("no twin (services.twin) in this deploy file")
+    return build_config(TwinConfig, twins[0].config).camera
 
 
 def run(args: argparse.Namespace) -> int:
@@ -566,7 +587,13 @@ def run(args: argparse.Namespace) -> int:
           f"{workers} processes", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     pop_seed = TRAIN_POPULATION_SEED if split == "train" else EVAL_POPULATION_SEED
-    ds = generate(people, frames, args.seed, workers=workers, progress=progress,
+    try:
+        camera = deploy_camera(args.camera_from)
+    except (OSError, ValueError) as exc:
+        print(f"--camera-from {args.camera_from}: {exc}", file=sys.stderr)
+        return 2
+    print(f"camera at {list(camera.eye_m)} looking at {list(camera.target_m)} ({args.camera_from})", file=sys.stderr)
+    ds = generate(people, frames, args.seed, workers=workers, progress=progress, camera=camera,
                   meta={"generator": {"split": split, "population_seed": pop_seed,
                                       "participant_indices": list(range(n))},
                         "command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])})

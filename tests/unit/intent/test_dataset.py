@@ -50,6 +50,23 @@ def test_the_generator_uses_the_twins_apple_tracking_rate_and_camera():
     assert D.WORKER_HZ == Config().skeleton_hz
 
 
+def test_the_camera_comes_from_a_deploy_files_twin_and_a_file_without_one_is_refused(tmp_path, capsys):
+    from twin.camera_config import CameraConfig
+
+    assert D.deploy_camera("deploy/cell.sim.yumi.yaml").eye_m == CameraConfig().eye_m  # no override there
+    assert D.deploy_camera("deploy/cell.sim.yaml").eye_m == (0.0, 1.0, 2.8)
+    no_twin = tmp_path / "no_twin.yaml"
+    no_twin.write_text("cell: x\nservices:\n  - name: r\n    module: services.recorder\n")
+    with pytest.raises(ValueError, match="no twin"):
+        D.deploy_camera(str(no_twin))
+    parser = argparse.ArgumentParser()
+    D.add_arguments(parser)
+    args = parser.parse_args(["--quick", "--camera-from", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "x.npz")])
+    assert D.run(args) == 2
+    assert "--camera-from" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+
+
 def test_a_session_is_a_stream_of_150_ms_frames_with_labels_of_the_reported_wrist(session):
     p, ds, _ = session
     assert len(ds) == 400
@@ -158,6 +175,9 @@ def test_the_dataset_command_writes_the_file_and_a_json_summary(tmp_path, capsys
     assert ds.meta["generator"]["population_seed"] == D.EVAL_POPULATION_SEED
     assert ds.meta["generator"]["participant_indices"] == [0, 1]
     assert set(ds.participant.tolist()) == {p.seed for p in D.eval_participants(2)}
+    # The tracker's camera is the default cell's (its deploy file puts the twin's camera 2.8 m up).
+    assert ds.meta["generator"]["tracking"]["camera_eye_m"] == list(D.deploy_camera("deploy/cell.sim.yaml").eye_m)
+    assert ds.meta["generator"]["tracking"]["camera_eye_m"][2] == pytest.approx(2.8)
     summary = json.loads(js.read_text())
     assert summary["frames"] == 60 and summary["participants"] == 2
     for h in HANDS:

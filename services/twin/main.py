@@ -25,6 +25,9 @@ machine's load. Slips are counted and reported in the health message."""
 BEHIND_WARNING_S = 0.5
 """Once this much time has slipped in all, the twin warns (once) that it runs slower than real time."""
 RETICK_S = 0.5
+DETAIL_PERIOD_S = 1.0
+"""The health detail's count of dropped camera frames is brought up to date at most this often (each
+new detail is a new line in a recording's state log)."""
 
 
 class Twin(Service[Config]):
@@ -160,14 +163,14 @@ class Twin(Service[Config]):
         core.wall_epoch_ns = time.time_ns() - sim0
         core.pace_frames = True
         warned = False
-        dropped = 0
+        dropped, said_at = 0, 0.0
         wall0 = time.monotonic()
         while not self.stop.is_set():
             self._apply_commands()
             for out in core.step():
                 self._publish(out)
-            if core.frames_dropped != dropped:
-                dropped = core.frames_dropped
+            if core.frames_dropped != dropped and time.monotonic() - said_at >= DETAIL_PERIOD_S:
+                dropped, said_at = core.frames_dropped, time.monotonic()
                 self._say_how_real_time_goes()
             ahead_s = (core.sim_time_ns - sim0) / 1e9 - (time.monotonic() - t0)
             if ahead_s > 0.002:

@@ -6,9 +6,12 @@ All figures come from the same run on this machine:
 
 - ``ik.<arm>``: 1,000 reachable poses (the forward kinematics of random configurations within the joint
   limits, position and orientation), each solved from a random configuration within the limits by the
-  planner's IK (damped least squares, joint limits, restarts; HRC-IMC eq. 1-5) and, from the same seed,
-  by the baseline (undamped pseudo-inverse steps, no restarts): ``success_rate`` (within 1 mm and
-  0.01 rad) and ``median_ms`` of each, with ``p90_ms`` and the median iterations;
+  planner's IK (damped least squares, joint limits, restarts; HRC-IMC eq. 1-5; its iterations compiled,
+  ``services.planner.ik_compiled``), by the same IK run in Python (``python``: the same restarts, hence
+  the same steps) and, from the same seed, by the baseline (undamped pseudo-inverse steps, no restarts,
+  in Python): ``success_rate`` (within 1 mm and 0.01 rad) and ``median_ms`` of each, with ``p90_ms``
+  and the median iterations, and the ratios of the medians (``speedup_vs_python``,
+  ``speedup_vs_baseline``);
 - ``planning``: pick queries (``PlanKind.PICK``: collision-free to 10 cm above an apple, straight down,
   straight up) for apples at random in each arm's two areas, from the arm's home, with one or two boxes
   (4-10 cm wide, 10-24 cm tall, at least 15 cm from the apple, clear of the arm at home) standing on the
@@ -54,11 +57,15 @@ def bench_ik(planner: Planner, arm: str, n: int, seed: int) -> dict:
     kin = planner.kin.arm(arm)
     rng = np.random.default_rng(seed)
     options = ik.IkOptions(restarts=planner.config.ik_restarts)
-    ours, base = [], []
-    for _ in range(n):
+    ours, python, base = [], [], []
+    for k in range(n):
         target = ik.IkTarget(kin.fk(kin.random_configuration(rng)))
         start = kin.random_configuration(rng)
-        ours.append(ik.solve(kin, target, start, rng=rng, options=options))
+        # The same restarts for the compiled and the Python run: the same steps, so the ratio of their
+        # times is the interpreter's cost alone.
+        ours.append(ik.solve(kin, target, start, rng=np.random.default_rng([seed, k]), options=options))
+        python.append(ik.solve(kin, target, start, rng=np.random.default_rng([seed, k]), options=options,
+                               compiled=False))  # fmt: skip
         base.append(ik.solve_pinv(kin, target, start, options=options))
 
     def figures(results: list[ik.IkResult]) -> dict:
@@ -72,7 +79,11 @@ def bench_ik(planner: Planner, arm: str, n: int, seed: int) -> dict:
 
     out = figures(ours)
     out["mean_attempts"] = float(np.mean([r.attempts for r in ours]))
+    out["compiled"] = kin.chain is not None
+    out["python"] = figures(python)
     out["baseline"] = figures(base)
+    out["speedup_vs_python"] = out["python"]["median_ms"] / out["median_ms"]
+    out["speedup_vs_baseline"] = out["baseline"]["median_ms"] / out["median_ms"]
     out["n"] = n
     return out
 
@@ -172,11 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     rows = []
     for arm, f in report["ik"].items():
-        rows.append({"figure": f"IK {arm}: damped LS + restarts", "success_rate": f["success_rate"],
-                     "median_ms": f["median_ms"], "p90_ms": f["p90_ms"], "median_iterations": f["median_iterations"]})
-        b = f["baseline"]
-        rows.append({"figure": f"IK {arm}: pseudo-inverse baseline", "success_rate": b["success_rate"],
-                     "median_ms": b["median_ms"], "p90_ms": b["p90_ms"], "median_iterations": b["median_iterations"]})
+        for name, g in ((f"IK {arm}: damped LS + restarts" + (", compiled" if f["compiled"] else ""), f),
+                        (f"IK {arm}: the same in Python", f["python"]),
+                        (f"IK {arm}: pseudo-inverse baseline", f["baseline"])):  # fmt: skip
+            rows.append({"figure": name, "success_rate": g["success_rate"], "median_ms": g["median_ms"],
+                         "p90_ms": g["p90_ms"], "median_iterations": g["median_iterations"]})  # fmt: skip
     pl = report["planning"]
     rows.append({"figure": f"pick planning ({pl['n']} queries, obstacles)", "success_rate": pl["success_rate"],
                  "median_ms": pl["median_ms"], "p90_ms": pl["p90_ms"]})  # fmt: skip
@@ -187,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{pl['searched_fraction']:.0%} needed a search"
               + (f" (median {searched:.1f} ms)" if searched is not None else ""))  # fmt: skip
     print(f"planning failures: {pl['failures'] or 'none'}")
+    for arm, f in report["ik"].items():
+        print(f"IK {arm}: {f['speedup_vs_python']:.1f}x faster than the same steps in Python, "
+              f"{f['speedup_vs_baseline']:.1f}x faster than the baseline (medians, this run)")
     if args.json:
         write_json(args.json, report)
     return 0

@@ -41,7 +41,7 @@ class Config:
     """Waypoints of a straight approach or retreat, m apart."""
     cartesian_tolerance_m: float = 0.003
     """How far the end effector may leave a straight approach or retreat line, m."""
-    ik_restarts: int = 50
+    ik_restarts: int = 100
     """IK attempts from random configurations after the one from the seed."""
     include_bench: bool = True
     """Avoid the layout's bench (a block from the floor to its top)."""

@@ -16,6 +16,7 @@ within the time budget.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import threading
 import time
@@ -26,10 +27,12 @@ import numpy as np
 import proto
 from proto import Header, IkMode, IkReply, IkRequest, PlanFailure, PlanKind, PlanReply, PlanRequest, PlanSegment
 from proto.planning import DOWN_XYZW
-from services.planner import cartesian, ik, ompl_plan, timing
+from services.planner import cartesian, ik, ik_compiled, ompl_plan, timing
 from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, bench_obstacle
 from services.planner.config import Config
 from services.planner.kinematics import ArmKinematics, Pose, RobotKinematics
+
+log = logging.getLogger("hrcell.planner")
 
 #: A measured joint value this far outside its limit is taken as at the limit (encoder noise), rad.
 LIMIT_SLACK_RAD = 1e-3
@@ -66,6 +69,11 @@ class Planner:
         self.geometry = geometry or RobotGeometry(self.kin)
         self.bench = bench_obstacle(self.kin) if config.include_bench else None
         self.ik_options = ik.IkOptions(restarts=config.ik_restarts)
+        for arm in self.kin.arms.values():
+            if arm.chain is None:
+                log.warning("%s arm: the IK iterates in Python (%s)", arm.side, arm.chain_error)
+        # Compiled once per machine (~20 s), then loaded from numba's cache (~1 s): not in a query.
+        ik_compiled.warm_up(max(arm.dof for arm in self.kin.arms.values()))
         self._rng = np.random.default_rng(config.seed)
         self._latest: dict[str, np.ndarray] = {}
         self._state_lock = threading.Lock()

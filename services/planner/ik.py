@@ -20,6 +20,10 @@ Targets (``IkMode``):
   flange to the fingertips on both robots) along the target orientation's z axis; the rotation about
   that axis is free (5). A top-down pick gives the target orientation a z axis pointing down.
 
+The iterations run compiled (``services.planner.ik_compiled``, numba, over the chain pinocchio reads
+from the URDF) when the arm's chain allows it, and in Python otherwise: the same steps, to rounding
+(the tests compare them), the compiled ones about 8 times faster.
+
 ``solve_pinv`` is the plain baseline for the benchmark: the undamped pseudo-inverse step, no restarts,
 no step limit (joint limits are clipped the same way, so that the comparison is about damping and
 restarts).
@@ -37,6 +41,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv
 
 from proto.planning import IkMode
+from services.planner import ik_compiled
 from services.planner.kinematics import ArmKinematics, Pose
 
 _log3 = pin.log3
@@ -52,7 +57,7 @@ class IkOptions:
     """ε of eq. 5: the relative change of f below which an attempt has stalled."""
     max_iterations: int = 40
     """Iterations of one attempt."""
-    restarts: int = 50
+    restarts: int = 100
     """Attempts from random configurations after the first one (from the seed)."""
     damping: float = 1e-4
     """λ0², the damping that stays when the error is zero (m² or rad²)."""
@@ -182,20 +187,86 @@ def solve(
     rng: np.random.Generator | None = None,
     options: IkOptions = IkOptions(),
     accept: Callable[[np.ndarray], bool] | None = None,
+    compiled: bool = True,
 ) -> IkResult:
     """Damped least-squares IK with joint limits and random restarts (see the module docstring).
 
     ``seed_rad`` starts the first attempt (default: the arm's home); ``accept`` may refuse a solution
     (it is then counted in ``rejected`` and the search goes on from a new random configuration).
+    ``compiled`` runs the iterations in ``services.planner.ik_compiled`` (when the arm's chain has
+    one, ``arm.chain``); otherwise, or with ``compiled=False``, they run here in Python, with
+    pinocchio's kinematics: the same steps, to rounding, about 30 times slower.
     """
     t0 = time.perf_counter()
     rng = rng if rng is not None else np.random.default_rng()
+    first = np.clip(arm.home_rad if seed_rad is None else np.asarray(seed_rad, dtype=float), arm.lower_rad, arm.upper_rad)
+    run = _solve_compiled if compiled and arm.chain is not None else _solve_python
+    return run(arm, target, first, rng, options, accept, t0)
+
+
+_MODE_CODES = {IkMode.POSE: ik_compiled.MODE_POSE, IkMode.POSITION: ik_compiled.MODE_POSITION,
+               IkMode.POSITION_APPROACH: ik_compiled.MODE_APPROACH}  # fmt: skip
+_RESTART_CHUNK = 8
+"""Random restarts drawn at a time for the compiled attempts."""
+
+
+def _solve_compiled(arm: ArmKinematics, target: IkTarget, first: np.ndarray, rng: np.random.Generator,
+                    options: IkOptions, accept: Callable[[np.ndarray], bool] | None, t0: float) -> IkResult:  # fmt: skip
+    lo, hi = arm.lower_rad, arm.upper_rad
+    chain = arm.chain
+    mode = _MODE_CODES[IkMode(target.mode)]
+    tp = np.ascontiguousarray(target.pose.position_m, dtype=float)
+    tr = np.ascontiguousarray(target.pose.rotation, dtype=float)
+    n = arm.dof
+    q_out, best_buf = np.empty(n), np.empty(n)
+    rows = first.reshape(1, n)
+    best_score, best_q, best_perr, best_rerr = math.inf, rows[0].copy(), math.inf, math.inf
+    iterations = rejected = attempts = 0
+    total = options.restarts + 1
+    while True:
+        found, its, score, perr, rerr, sol_perr, sol_rerr = ik_compiled.run_attempts(
+            rows, lo, hi, chain.rotation, chain.position_m, chain.axis, chain.ee_rotation, chain.ee_position_m,
+            mode, tp, tr, options.position_tolerance_m, options.orientation_tolerance_rad, options.epsilon**2,
+            options.damping, options.error_damping, options.max_step_rad, options.max_iterations,
+            options.progress_window, options.progress_ratio, q_out, best_buf)  # fmt: skip
+        iterations += its
+        if score < best_score:
+            best_score, best_q, best_perr, best_rerr = score, best_buf.copy(), perr, rerr
+        if found >= 0:
+            attempts += found + 1
+            q = q_out.copy()
+            if accept is None or accept(q):
+                return IkResult(True, q, sol_perr, sol_rerr, iterations, attempts, rejected, "",
+                                time.perf_counter() - t0)  # fmt: skip
+            rejected += 1
+            rows = rows[found + 1 :]
+            if len(rows):
+                continue
+        else:
+            attempts += len(rows)
+        left = total - attempts
+        if left <= 0:
+            break
+        rows = rng.uniform(lo, hi, size=(min(_RESTART_CHUNK, left), n))
+    return IkResult(False, best_q, best_perr, best_rerr, iterations, attempts, rejected,
+                    _failure_reason(options, attempts, rejected, best_perr, best_rerr), time.perf_counter() - t0)  # fmt: skip
+
+
+def _failure_reason(options: IkOptions, attempts: int, rejected: int, best_perr: float, best_rerr: float) -> str:
+    if rejected:
+        return f"all {rejected} solutions found were refused (in collision)"
+    return (f"no solution within {options.position_tolerance_m:g} m / {options.orientation_tolerance_rad:g} rad "
+            f"in {attempts} attempts (best {best_perr:.4f} m, {best_rerr:.4f} rad)")  # fmt: skip
+
+
+def _solve_python(arm: ArmKinematics, target: IkTarget, first: np.ndarray, rng: np.random.Generator,
+                  options: IkOptions, accept: Callable[[np.ndarray], bool] | None, t0: float) -> IkResult:  # fmt: skip
     lo, hi = arm.lower_rad, arm.upper_rad
     task = _Task(target)
     e = task.e
     eye = _EYE[task.rows]
     fk_jacobian = arm.fk_jacobian
-    q = np.clip(arm.home_rad if seed_rad is None else np.asarray(seed_rad, dtype=float), lo, hi)
+    q = first
     best_score, best_q, best_perr, best_rerr = math.inf, q, math.inf, math.inf
     iterations = rejected = attempts = 0
     max_step = options.max_step_rad
@@ -243,13 +314,8 @@ def solve(
             if biggest > max_step:
                 dq *= max_step / biggest
             q = np.minimum(np.maximum(q + dq, lo), hi)
-    if rejected:
-        reason = f"all {rejected} solutions found were refused (in collision)"
-    else:
-        reason = (f"no solution within {options.position_tolerance_m:g} m / {options.orientation_tolerance_rad:g} rad "
-                  f"in {attempts} attempts (best {best_perr:.4f} m, {best_rerr:.4f} rad)")  # fmt: skip
-    return IkResult(False, best_q.copy(), best_perr, best_rerr, iterations, attempts, rejected, reason,
-                    time.perf_counter() - t0)  # fmt: skip
+    return IkResult(False, best_q.copy(), best_perr, best_rerr, iterations, attempts, rejected,
+                    _failure_reason(options, attempts, rejected, best_perr, best_rerr), time.perf_counter() - t0)  # fmt: skip
 
 
 def solve_pinv(

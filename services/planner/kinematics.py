@@ -65,6 +65,57 @@ class Pose:
         return (float(q.x), float(q.y), float(q.z), float(q.w))
 
 
+_AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class SerialChain:
+    """An arm's kinematics as plain arrays, for the compiled IK (``services.planner.ik_compiled``): a chain
+    of revolute joints, ``rotation`` (n, 3, 3) and ``position_m`` (n, 3) of each joint's
+    placement in its parent joint (the base for the first), unit ``axis`` (n, 3) in the joint's frame,
+    and the end-effector frame's ``ee_rotation`` (3, 3) and ``ee_position_m`` (3,) in the last joint."""
+
+    rotation: np.ndarray
+    position_m: np.ndarray
+    axis: np.ndarray
+    ee_rotation: np.ndarray
+    ee_position_m: np.ndarray
+
+    @property
+    def dof(self) -> int:
+        return len(self.axis)
+
+    @staticmethod
+    def from_model(model: pin.Model, ee_frame: int) -> SerialChain:
+        """The chain of ``model`` (revolute joints 1..n, joint i the child of i - 1) up to ``ee_frame``.
+
+        ValueError when the model is not such a chain (a branch, a prismatic or unbounded joint), or the
+        frame does not hang from its last joint."""
+        n = model.njoints - 1
+        rotations, positions, axes = [], [], []
+        for i in range(1, n + 1):
+            joint = model.joints[i]
+            kind = joint.shortname()
+            if model.parents[i] != i - 1 or joint.nq != 1 or joint.nv != 1:
+                raise ValueError(f"joint {model.names[i]!r} is not a one-axis joint on a serial chain")
+            if kind[len("JointModel") :] in _AXES:
+                axis = np.array(_AXES[kind[len("JointModel") :]])
+            elif kind == "JointModelRevoluteUnaligned":
+                axis = np.asarray(joint.extract().axis, dtype=float)
+            else:
+                raise ValueError(f"joint {model.names[i]!r} is a {kind}; the compiled IK takes revolute joints")
+            placement = model.jointPlacements[i]
+            rotations.append(np.array(placement.rotation))
+            positions.append(np.array(placement.translation))
+            axes.append(axis / np.linalg.norm(axis))
+        frame = model.frames[ee_frame]
+        if frame.parentJoint != n:
+            raise ValueError(f"frame {frame.name!r} hangs from joint {frame.parentJoint}, not the chain's last ({n})")
+        return SerialChain(np.ascontiguousarray(rotations), np.ascontiguousarray(positions),
+                           np.ascontiguousarray(axes), np.array(frame.placement.rotation),
+                           np.array(frame.placement.translation))  # fmt: skip
+
+
 class ArmKinematics:
     """One arm: its 7 joints (``joint_names``, shoulder to wrist), limits, and the end-effector frame.
 
@@ -97,6 +148,12 @@ class ArmKinematics:
         self.max_acceleration_rad_s2 = np.asarray(arm.max_acceleration_rad_s2, dtype=float)
         self.base_in_world = base_in_world
         self.world_in_base = base_in_world.inverse()
+        try:
+            self.chain: SerialChain | None = SerialChain.from_model(self.model, self.ee_frame)
+            self.chain_error = ""
+        except ValueError as exc:
+            # The IK then iterates in Python (services.planner.ik) rather than compiled.
+            self.chain, self.chain_error = None, str(exc)
 
     @property
     def dof(self) -> int:

@@ -20,6 +20,11 @@ def test_bench_planner_quick_writes_every_figure(tmp_path):
         ik = report["ik"][arm]
         assert ik["success_rate"] >= 0.95 and ik["median_ms"] > 0
         assert 0 <= ik["baseline"]["success_rate"] < ik["success_rate"] and ik["baseline"]["median_ms"] > 0
+        # The Python run of the same IK takes the same steps: the same successes and iterations.
+        assert ik["compiled"] is True
+        assert ik["python"]["success_rate"] == ik["success_rate"]
+        assert ik["python"]["median_iterations"] == ik["median_iterations"]
+        assert ik["speedup_vs_python"] > 0 and ik["speedup_vs_baseline"] > 0
     planning = report["planning"]
     assert planning["success_rate"] >= 0.8 and planning["median_ms"] > 0 and planning["path_length_rad"] > 0
     assert set(report["targets"]) == {"ik_success_rate_min", "ik_median_ms_max", "planning_median_ms_max"}

@@ -219,16 +219,19 @@ def _solve_compiled(arm: ArmKinematics, target: IkTarget, first: np.ndarray, rng
     tr = np.ascontiguousarray(target.pose.rotation, dtype=float)
     n = arm.dof
     q_out, best_buf = np.empty(n), np.empty(n)
-    rows = first.reshape(1, n)
+    rows = np.ascontiguousarray(first, dtype=float).reshape(1, n)
     best_score, best_q, best_perr, best_rerr = math.inf, rows[0].copy(), math.inf, math.inf
     iterations = rejected = attempts = 0
     total = options.restarts + 1
+    # Typed as the compiled code was compiled for (an int where a float is expected would compile anew).
+    scalars = (float(options.position_tolerance_m), float(options.orientation_tolerance_rad),
+               float(options.epsilon) ** 2, float(options.damping), float(options.error_damping),
+               float(options.max_step_rad), int(options.max_iterations), int(options.progress_window),
+               float(options.progress_ratio))  # fmt: skip
     while True:
         found, its, score, perr, rerr, sol_perr, sol_rerr = ik_compiled.run_attempts(
             rows, lo, hi, chain.rotation, chain.position_m, chain.axis, chain.ee_rotation, chain.ee_position_m,
-            mode, tp, tr, options.position_tolerance_m, options.orientation_tolerance_rad, options.epsilon**2,
-            options.damping, options.error_damping, options.max_step_rad, options.max_iterations,
-            options.progress_window, options.progress_ratio, q_out, best_buf)  # fmt: skip
+            mode, tp, tr, *scalars, q_out, best_buf)  # fmt: skip
         iterations += its
         if score < best_score:
             best_score, best_q, best_perr, best_rerr = score, best_buf.copy(), perr, rerr

@@ -111,9 +111,11 @@ class SerialChain:
         frame = model.frames[ee_frame]
         if frame.parentJoint != n:
             raise ValueError(f"frame {frame.name!r} hangs from joint {frame.parentJoint}, not the chain's last ({n})")
-        return SerialChain(np.ascontiguousarray(rotations), np.ascontiguousarray(positions),
-                           np.ascontiguousarray(axes), np.array(frame.placement.rotation),
-                           np.array(frame.placement.translation))  # fmt: skip
+        # C order throughout (pinocchio's matrices come in Fortran order): the compiled code is
+        # specialised on the arrays' layout, and another layout would compile anew in a query.
+        c = np.ascontiguousarray
+        return SerialChain(c(rotations, dtype=float), c(positions, dtype=float), c(axes, dtype=float),
+                           c(frame.placement.rotation, dtype=float), c(frame.placement.translation, dtype=float))  # fmt: skip
 
 
 class ArmKinematics:
@@ -141,8 +143,8 @@ class ArmKinematics:
         if not self.model.existFrame(arm.ee_link):
             raise ValueError(f"{side} arm: no end-effector link {arm.ee_link!r} in the URDF")
         self.ee_frame = self.model.getFrameId(arm.ee_link)
-        self.lower_rad = np.asarray(arm.lower_rad, dtype=float)
-        self.upper_rad = np.asarray(arm.upper_rad, dtype=float)
+        self.lower_rad = np.ascontiguousarray(arm.lower_rad, dtype=float)
+        self.upper_rad = np.ascontiguousarray(arm.upper_rad, dtype=float)
         self.home_rad = np.asarray(arm.home_rad, dtype=float)
         self.max_velocity_rad_s = np.asarray(arm.max_velocity_rad_s, dtype=float)
         self.max_acceleration_rad_s2 = np.asarray(arm.max_acceleration_rad_s2, dtype=float)

@@ -30,6 +30,7 @@ class Feeder:
         self.joints = {side: bus.publisher(topics.JOINT_STATE, side) for side in SPEC.arms}
         self.skeletons_on = threading.Event()
         self.skeletons_on.set()
+        self.skeletons_sent = 0
         self._halt = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -43,6 +44,7 @@ class Feeder:
             if self.skeletons_on.is_set():
                 joints = [SkeletonJoint(name=n, xyz_m=p) for n, p in FAR.items()]
                 self.skeleton.publish(Skeleton(header=Header(), body_id=1, joints=joints))
+                self.skeletons_sent += 1
 
     def close(self) -> None:
         self._halt.set()
@@ -81,18 +83,20 @@ def wait_for_flags(states: Latest, wait_until, want: Flag, start: int = 0, reaso
 def test_both_arms_are_judged_and_malformed_skeletons_are_rejected_and_counted(
     spawn, make_bus, free_port, wait_until, cell_name
 ):
+    # The timer at 5 Hz (it publishes when no frame has for a period), below the 30 Hz skeletons.
     bus, states, health, proc = start_safety(spawn, make_bus, free_port, wait_until, cell_name,
-                                             "--set", "required_services=[]")  # fmt: skip
+                                             "--set", "required_services=[]", "--set", "rate_hz=5")  # fmt: skip
     feeder = Feeder(bus)
     try:
         go = wait_for_flags(states, wait_until, Flag.GO)
         assert go is not None, [m.arms for m in states.since(0)[-3:]]
         assert [a.arm for a in go.arms] == ["left", "right"] and go.valid_for_s == 0.1
         assert all(a.speed_scale == 1.0 and a.min_distance_m > 1.5 for a in go.arms)
-        # Published at every frame (30 Hz) and at least 50 Hz in all: more than 50 in a second.
-        n = len(states)
+        # Judged at every skeleton frame: a verdict per frame (the 5 Hz timer alone would give a sixth).
+        n, sent = len(states), feeder.skeletons_sent
         time.sleep(1.0)
-        assert len(states) - n > 50
+        frames = feeder.skeletons_sent - sent
+        assert frames > 0 and len(states) - n >= 0.8 * frames, (len(states) - n, frames)
 
         # Bytes that are no message, and a skeleton without its hands.
         rejected_before = health.since(0)[-1].rejected

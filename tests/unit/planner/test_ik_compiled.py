@@ -115,3 +115,25 @@ def test_an_unaligned_revolute_axis_is_read_from_the_model():
     np.testing.assert_allclose(p, data.oMf[tip].translation, atol=1e-12)
     np.testing.assert_allclose(r, data.oMf[tip].rotation, atol=1e-12)
     np.testing.assert_allclose(got, jac, atol=1e-12)
+
+
+def test_queries_run_the_code_compiled_at_warm_up():
+    """Every array and number reaches the compiled loop in the types of ``warm_up``: a query never
+    compiles anew (~20 s, which stalled a cell's first plan when one matrix came in Fortran order)."""
+    ik_compiled.warm_up()
+    before = list(ik_compiled.run_attempts.signatures)
+    assert len(before) == 1
+    loose = ik.IkOptions(position_tolerance_m=1, orientation_tolerance_rad=1, damping=0, error_damping=0,
+                         max_step_rad=2, progress_ratio=1, epsilon=1)  # fmt: skip
+    rng = np.random.default_rng(6)
+    for robot in ("baxter", "yumi"):
+        for arm in RobotKinematics.load(robot).arms.values():
+            for mode in IkMode:
+                pose = arm.fk(arm.random_configuration(rng))
+                # A target and a seed as views in Fortran order, as pinocchio and slicing give them.
+                target = ik.IkTarget(type(pose)(np.asfortranarray(np.stack([pose.position_m] * 2).T)[:, 0],
+                                                np.asfortranarray(pose.rotation)), mode)  # fmt: skip
+                seed = np.asfortranarray(np.stack([arm.home_rad, arm.home_rad]).T)[:, 1]
+                for options in (ik.IkOptions(), loose):
+                    ik.solve(arm, target, seed, rng=rng, options=options)
+    assert ik_compiled.run_attempts.signatures == before

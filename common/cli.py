@@ -296,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.intent.cli import add_parser as add_intent_parser
 
     add_intent_parser(sub)
+    from services.perception.cli import add_parser as add_perception_parser
+
+    add_perception_parser(sub)
     from services.experiment.cli import add_parser as add_experiment_parser
 
     add_experiment_parser(sub)

@@ -76,7 +76,14 @@ class CameraTwin:
         mount.set_pose(look_at(np.array(config.eye_m), np.array(config.target_m)))
 
     def intrinsics(self) -> np.ndarray:
-        return np.asarray(self.camera.get_intrinsic_matrix(), dtype=float)
+        """The 3x3 pinhole matrix in the convention of ``CameraInfo`` (and ROS, OpenCV): pixel (u, v)'s
+        centre at (u, v). SAPIEN's own matrix puts it at (u + 0.5, v + 0.5) (its principal point is the
+        image's middle, ``width / 2``); taken as it is, every back-projected point would lie half a pixel
+        off (6 mm at the bench, 2.4 m away, most of it in height on the tilted view)."""
+        k = np.asarray(self.camera.get_intrinsic_matrix(), dtype=float).copy()
+        k[0, 2] -= 0.5
+        k[1, 2] -= 0.5
+        return k
 
     def world_from_optical(self) -> np.ndarray:
         """4x4 pose of the optical frame in the world."""

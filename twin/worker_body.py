@@ -63,6 +63,14 @@ class WorkerBody:
                 pose, _ = _capsule_pose(c.a, c.b)
                 body.set_kinematic_target(pose)
 
+    def place(self, capsules: list[Capsule]) -> None:
+        """Put each capsule at its pose now, without physics (for a scene that is only rendered); the
+        capsules keep the lengths they were built with."""
+        for c in capsules:
+            entity = self.entities.get(c.link)
+            if entity is not None:
+                entity.set_pose(_capsule_pose(c.a, c.b)[0])
+
     @staticmethod
     def link_of(entity_name: str) -> str | None:
         """The worker link of an entity name, or None when it is not part of the worker."""

@@ -10,15 +10,14 @@ decoder is not fed its own predictions, so training and inference see the same i
 predicts all steps. Dropout (10%) acts between stacked GRU layers and before the dense layer, in
 training only.
 
-``export_onnx`` writes the ONNX graph itself (opset 17: ``GRU`` with ``linear_before_reset=1``, which
-is PyTorch's GRU, ``Expand``, ``MatMul``, ``Softmax``) from the trained weights. ``torch.onnx.export``
-would need the ``onnx`` package, which this environment does not have; the graph is small and fixed,
-and ``tests/unit/intent/test_model.py`` checks onnxruntime's output against torch's.
+``export_onnx`` writes the ONNX graph itself with ``common.onnx_proto`` (opset 17: ``GRU`` with
+``linear_before_reset=1``, which is PyTorch's GRU, ``Expand``, ``MatMul``, ``Softmax``) from the trained
+weights. ``torch.onnx.export`` would need the ``onnx`` package, which this environment does not have; the
+graph is small and fixed, and ``tests/unit/intent/test_model.py`` checks onnxruntime's output against torch's.
 """
 
 from __future__ import annotations
 
-import struct
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -27,11 +26,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from common import onnx_proto as pb
 from proto.intent import INTENT_AREAS
 
 FEATURES_PER_FRAME = 12
-ONNX_OPSET = 17
-ONNX_IR_VERSION = 8  # the IR version that goes with opset 17
+ONNX_OPSET = pb.OPSET
 ONNX_INPUT = "x"
 ONNX_OUTPUT = "probs"
 
@@ -117,65 +116,7 @@ def load_checkpoint(path: str | Path) -> IntentNet:
 
 
 # --------------------------------------------------------------------------------------------------
-# ONNX, written as protobuf wire format (field numbers of onnx/onnx.proto).
-
-_FLOAT, _INT64 = 1, 7  # TensorProto.DataType
-_ATTR_FLOAT, _ATTR_INT, _ATTR_STRING, _ATTR_INTS = 1, 2, 3, 7  # AttributeProto.AttributeType
-
-
-def _varint(n: int) -> bytes:
-    n &= (1 << 64) - 1  # negative int64 as two's complement, as protobuf does
-    out = bytearray()
-    while True:
-        byte, n = n & 0x7F, n >> 7
-        if n:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-def _int_field(number: int, value: int) -> bytes:
-    return _varint(number << 3) + _varint(value)
-
-
-def _bytes_field(number: int, value: bytes | str) -> bytes:
-    data = value.encode() if isinstance(value, str) else value
-    return _varint(number << 3 | 2) + _varint(len(data)) + data
-
-
-def _tensor(name: str, array: np.ndarray) -> bytes:
-    array = np.ascontiguousarray(array)
-    dtype = {np.dtype(np.float32): _FLOAT, np.dtype(np.int64): _INT64}[array.dtype]
-    dims = b"".join(_int_field(1, d) for d in array.shape)
-    raw = array.astype(array.dtype.newbyteorder("<")).tobytes()
-    return dims + _int_field(2, dtype) + _bytes_field(8, name) + _bytes_field(9, raw)
-
-
-def _attribute(name: str, value: int | float | str | list[int]) -> bytes:
-    head = _bytes_field(1, name)
-    if isinstance(value, bool) or isinstance(value, int):
-        return head + _int_field(3, int(value)) + _int_field(20, _ATTR_INT)
-    if isinstance(value, float):
-        return head + _varint(2 << 3 | 5) + struct.pack("<f", value) + _int_field(20, _ATTR_FLOAT)
-    if isinstance(value, str):
-        return head + _bytes_field(4, value) + _int_field(20, _ATTR_STRING)
-    return head + b"".join(_int_field(8, int(v)) for v in value) + _int_field(20, _ATTR_INTS)
-
-
-def _node(op: str, inputs: list[str], outputs: list[str], name: str, **attrs: Any) -> bytes:
-    body = b"".join(_bytes_field(1, i) for i in inputs) + b"".join(_bytes_field(2, o) for o in outputs)
-    body += _bytes_field(3, name) + _bytes_field(4, op)
-    body += b"".join(_bytes_field(5, _attribute(k, v)) for k, v in attrs.items())
-    return body
-
-
-def _value_info(name: str, dims: list[int | str]) -> bytes:
-    shape = b"".join(
-        _bytes_field(1, _bytes_field(2, d) if isinstance(d, str) else _int_field(1, d)) for d in dims
-    )
-    tensor_type = _int_field(1, _FLOAT) + _bytes_field(2, shape)
-    return _bytes_field(1, name) + _bytes_field(2, _bytes_field(1, tensor_type))
+# ONNX, written as protobuf wire format by ``common.onnx_proto``.
 
 
 def _gru_onnx_weights(gru: nn.GRU, layer: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -199,11 +140,11 @@ def onnx_bytes(net: IntentNet, doc: str = "") -> bytes:
     nodes: list[bytes] = []
 
     def init(name: str, array: np.ndarray) -> str:
-        inits.append(_tensor(name, array))
+        inits.append(pb.tensor(name, array))
         return name
 
     squeeze_axis = init("squeeze_axis", np.array([1], dtype=np.int64))
-    nodes.append(_node("Transpose", [ONNX_INPUT], ["x_time_major"], "to_time_major", perm=[1, 0, 2]))
+    nodes.append(pb.node("Transpose", [ONNX_INPUT], ["x_time_major"], "to_time_major", perm=[1, 0, 2]))
 
     def gru_stack(prefix: str, gru: nn.GRU, sequence: str, initial: list[str] | None) -> tuple[str, list[str]]:
         finals = []
@@ -212,35 +153,28 @@ def onnx_bytes(net: IntentNet, doc: str = "") -> bytes:
             names = [init(f"{prefix}{layer}_W", w), init(f"{prefix}{layer}_R", r), init(f"{prefix}{layer}_B", b)]
             extra = ["", initial[layer]] if initial else []
             y, y_h = f"{prefix}{layer}_Y", f"{prefix}{layer}_Y_h"
-            nodes.append(_node("GRU", [sequence, *names, *extra], [y, y_h], f"{prefix}{layer}",
-                               hidden_size=cfg.units, linear_before_reset=1))
+            nodes.append(pb.node("GRU", [sequence, *names, *extra], [y, y_h], f"{prefix}{layer}",
+                                  hidden_size=cfg.units, linear_before_reset=1))
             sequence = f"{prefix}{layer}_out"
-            nodes.append(_node("Squeeze", [y, squeeze_axis], [sequence], f"{prefix}{layer}_squeeze"))
+            nodes.append(pb.node("Squeeze", [y, squeeze_axis], [sequence], f"{prefix}{layer}_squeeze"))
             finals.append(y_h)
         return sequence, finals
 
     _, encoder_states = gru_stack("encoder", net.encoder, "x_time_major", None)
     # The encoder's last output is its top layer's final state, (1, batch, units): repeated ``future`` times.
     repeat_shape = init("repeat_shape", np.array([cfg.future, 1, 1], dtype=np.int64))
-    nodes.append(_node("Expand", [encoder_states[-1], repeat_shape], ["decoder_in"], "repeat_encoder_output"))
+    nodes.append(pb.node("Expand", [encoder_states[-1], repeat_shape], ["decoder_in"], "repeat_encoder_output"))
     decoded, _ = gru_stack("decoder", net.decoder, "decoder_in", encoder_states)
-    nodes.append(_node("Transpose", [decoded], ["decoded_batch_major"], "to_batch_major", perm=[1, 0, 2]))
+    nodes.append(pb.node("Transpose", [decoded], ["decoded_batch_major"], "to_batch_major", perm=[1, 0, 2]))
     kernel = init("dense_W", net.dense.weight.detach().cpu().numpy().astype(np.float32).T)
     bias = init("dense_b", net.dense.bias.detach().cpu().numpy().astype(np.float32))
-    nodes.append(_node("MatMul", ["decoded_batch_major", kernel], ["dense_mm"], "dense_matmul"))
-    nodes.append(_node("Add", ["dense_mm", bias], ["logits"], "dense_bias"))
-    nodes.append(_node("Softmax", ["logits"], [ONNX_OUTPUT], "softmax", axis=-1))
+    nodes.append(pb.node("MatMul", ["decoded_batch_major", kernel], ["dense_mm"], "dense_matmul"))
+    nodes.append(pb.node("Add", ["dense_mm", bias], ["logits"], "dense_bias"))
+    nodes.append(pb.node("Softmax", ["logits"], [ONNX_OUTPUT], "softmax", axis=-1))
 
-    graph = b"".join(_bytes_field(1, n) for n in nodes) + _bytes_field(2, "hip_intent")
-    graph += b"".join(_bytes_field(5, t) for t in inits)
-    graph += _bytes_field(11, _value_info(ONNX_INPUT, ["batch", cfg.past, FEATURES_PER_FRAME]))
-    graph += _bytes_field(12, _value_info(ONNX_OUTPUT, ["batch", cfg.future, len(INTENT_AREAS)]))
-    opset = _bytes_field(1, "") + _int_field(2, ONNX_OPSET)
-    model = _int_field(1, ONNX_IR_VERSION) + _bytes_field(2, "hrcell") + _bytes_field(3, "hip-intent/1")
-    if doc:
-        model += _bytes_field(6, doc)
-    model += _bytes_field(7, graph) + _bytes_field(8, opset)
-    return model
+    inputs = [pb.value_info(ONNX_INPUT, ["batch", cfg.past, FEATURES_PER_FRAME])]
+    outputs = [pb.value_info(ONNX_OUTPUT, ["batch", cfg.future, len(INTENT_AREAS)])]
+    return pb.model(nodes, inits, inputs, outputs, graph_name="hip_intent", model_version="hip-intent/1", doc=doc)
 
 
 def export_onnx(net: IntentNet, path: str | Path, doc: str = "") -> Path:

@@ -12,9 +12,9 @@ Method:
    ``max_height_margin_m`` (an apple is 4 cm tall: robot links and the worker's arms are mostly higher)
    and coloured (saturation at least ``min_saturation``: the bench and its area markings are pale, the
    robot's fingers grey);
-3. their connected regions in the image (8-connected, after closing one-pixel gaps), each kept if it has
-   ``min_pixels`` or more and its points span no more than ``max_extent_ratio`` apple diameters across
-   (a hand resting on the bench is larger);
+3. their connected regions in the image (8-connected, after closing one-pixel gaps; a region's points
+   are its own pixels of step 2), each kept if it has ``min_pixels`` or more and its points span no
+   more than ``max_extent_ratio`` apple diameters across (a hand resting on the bench is larger);
 4. the centroid: the camera sees the near cap of the sphere, whose points sit on average 2/3 of a
    radius in front of the centre along the line of sight; that first guess is refined by fitting a
    sphere of the known radius to the points (Gauss-Newton);
@@ -128,15 +128,20 @@ class ClassicalDetector:
         for k in range(1, n):
             if stats[k, cv2.CC_STAT_AREA] < cfg.min_pixels:
                 continue
-            pts = world[labels == k]
+            # The closing only joins a region's pieces: its points and box are its own pixels (a 2 x 2
+            # closing also shifts a region by a pixel, and would bring in bench points beside it).
+            rows, cols = np.nonzero((labels == k) & mask)
+            if len(rows) < cfg.min_pixels:
+                continue
+            pts = world[rows, cols]
             spread = np.ptp(pts[:, :2], axis=0).max()
             if spread > cfg.max_extent_ratio * 2 * cfg.radius_m:
                 continue
             centre, rms = fit_sphere(pts, cfg.radius_m, eye)
             confidence = float(1.0 / (1.0 + (rms / cfg.fit_tolerance_m) ** 2))
-            x, y, w, h = (int(v) for v in stats[k, :4])
+            box = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))
             out.append(DetectedObject(
-                object_id=-1, class_name="apple", confidence=confidence, box_px=(float(x), float(y), float(x + w), float(y + h)),
+                object_id=-1, class_name="apple", confidence=confidence, box_px=box,
                 centroid_m=tuple(float(v) for v in centre), size_m=(2 * cfg.radius_m,) * 3,
             ))  # fmt: skip
         return out

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from common.ports import Input, Ports
 from proto import topics
 from services.perception.classical import ClassicalConfig
+from services.perception.learned import LearnedConfig
 
 
 @dataclass
@@ -14,11 +15,15 @@ class Config:
     detector: str = "oracle"
     """``oracle``: the twin's ground truth with a calibrated noise model (``core.OracleDetector``; needs
     the ``scene`` input); ``classical``: apples found in the RGB-D frames by what rises above the bench
-    top (``classical.ClassicalDetector``; needs ``rgb``, ``depth`` and ``camera_info``)."""
+    top (``classical.ClassicalDetector``; needs ``rgb``, ``depth`` and ``camera_info``); ``learned``: the
+    objects a small network trained on twin renders finds in the RGB-D frames (``learned.LearnedDetector``;
+    needs the same inputs as ``classical``)."""
     layout: str = "picking-v1"
-    """The cell's layout (``common.layout``): where the bench top is, for the classical detector."""
+    """The cell's layout (``common.layout``): where the bench top is, for the classical and learned detectors."""
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     """The classical detector's settings."""
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
+    """The learned detector's settings (its model folder among them)."""
     camera_id: str = "kinect"
     """The camera whose frames (and intrinsics) the detections refer to."""
     classes: list[str] = None  # type: ignore[assignment]
@@ -40,16 +45,16 @@ class Config:
             raise ValueError("centroid_sigma_m must be >= 0 and miss_rate in [0, 1)")
 
 
-DETECTORS = ("oracle", "classical")
-NEEDS = {"oracle": ("scene",), "classical": ("rgb", "depth", "camera_info")}
+DETECTORS = ("oracle", "classical", "learned")
+NEEDS = {"oracle": ("scene",), "classical": ("rgb", "depth", "camera_info"), "learned": ("rgb", "depth", "camera_info")}
 """The inputs each detector must have wired."""
 
 PORTS = Ports(
     inputs={
         "scene": Input(topics.SCENE, required=False, doc="oracle: the twin's bodies (its scene/moving shapes)"),
         "camera_info": Input(topics.CAMERA_INFO, required=False, doc="intrinsics and pose of the camera"),
-        "rgb": Input(topics.RGB, required=False, doc="classical: the colour images"),
-        "depth": Input(topics.DEPTH, required=False, doc="classical: the registered depth images"),
+        "rgb": Input(topics.RGB, required=False, doc="classical and learned: the colour images"),
+        "depth": Input(topics.DEPTH, required=False, doc="classical and learned: the registered depth images"),
     },
     outputs=(topics.OBJECTS,),
 )

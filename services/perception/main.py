@@ -1,8 +1,8 @@
 """The perception service: publishes the objects it detects, once for each view of the cell it gets.
 
 Consumes, for the oracle detector, the twin's ``scene/moving`` shapes and the camera's ``camera_info``;
-for the classical one, the camera's ``rgb`` and ``depth`` images (paired by capture time) and its
-``camera_info``; produces ``objects`` (``DetectedObjects``: class, confidence, 2D box, 3D centroid in the world frame).
+for the classical and the learned ones, the camera's ``rgb`` and ``depth`` images (paired by capture
+time) and its ``camera_info``; produces ``objects`` (``DetectedObjects``: class, confidence, 2D box, 3D centroid in the world frame).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from common.layout import layout as layout_by_name
 from services.perception.classical import ClassicalDetector, Tracker
 from services.perception.config import NEEDS, PORTS, Config
 from services.perception.core import OracleDetector
+from services.perception.learned import LearnedDetector
 
 
 class Perception(Service[Config]):
@@ -29,8 +30,11 @@ class Perception(Service[Config]):
             raise ValueError(f"the {c.detector} detector needs the inputs {', '.join(unwired)} wired")
         if c.detector == "oracle":
             self.detector = OracleDetector(c.classes, centroid_sigma_m=c.centroid_sigma_m, miss_rate=c.miss_rate, seed=c.seed)
-        else:
+        elif c.detector == "classical":
             self.detector = ClassicalDetector(layout_by_name(c.layout), c.classical)
+            self.tracker = Tracker()
+        else:
+            self.detector = LearnedDetector(layout_by_name(c.layout), c.learned)
             self.tracker = Tracker()
         self._frames: dict[str, dict[int, proto.Message]] = {"rgb": {}, "depth": {}}
         self._info: proto.CameraInfo | None = None

@@ -1,6 +1,6 @@
 """The whole cell in real time, as ``hrcell up`` runs it: each stage's rate and latency, and frame to flag.
 
-Run ``python -m bench.pipeline [--quick] [--json PATH] [--seconds S] [--detectors oracle,classical]`` (or
+Run ``python -m bench.pipeline [--quick] [--json PATH] [--seconds S] [--detectors oracle,classical,learned]`` (or
 ``hrcell bench pipeline``). For each detector, the default deploy file's services (the recorder too, as
 in ``hrcell up``) come up in real time on a loopback port of their own, and this process joins the bus
 as a probe for ``S`` seconds once every service is alive and the worker has started. All processes
@@ -8,7 +8,7 @@ share this machine's clock, and every message carries the capture time of the da
 stage's latency is its messages' arrival here minus that capture time:
 
 - ``camera``: the twin's RGB frames (rendered, read out, published);
-- ``perception``: the detected objects, from the capture of the frame (classical) or scene (oracle);
+- ``perception``: the detected objects, from the capture of the frame (classical, learned) or scene (oracle);
 - ``skeleton``: the twin's body tracking;
 - ``intent``: each hand's prediction, from the capture of its skeleton frame;
 - ``safety``: for each skeleton frame, the first safety verdict that arrives here after it, from the
@@ -33,6 +33,7 @@ from common.bus import Bus, BusOptions, free_loopback_endpoint
 from common.deploy import load_deployment
 from common.supervisor import Supervisor
 from proto import topics
+from services.perception.config import DETECTORS
 
 DEPLOY = "deploy/cell.sim.yaml"
 TARGETS = {"camera_hz_min": 15.0, "frame_to_flag_p99_ms_max": 100.0}
@@ -147,13 +148,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, metavar="PATH")
     p.add_argument("--quick", action="store_true", help="10 s a detector, oracle only (for tests)")
     p.add_argument("--seconds", type=float, default=None, help="measuring window per detector (default 30)")
-    p.add_argument("--detectors", default=None, help="comma-separated, of oracle, classical (default both)")
+    p.add_argument("--detectors", default=None, help=f"comma-separated, of {', '.join(DETECTORS)} (default all)")
     args = p.parse_args(argv)
     seconds = args.seconds or (10.0 if args.quick else 30.0)
-    detectors = [x.strip() for x in (args.detectors or ("oracle" if args.quick else "oracle,classical")).split(",")]
-    bad = [x for x in detectors if x not in ("oracle", "classical")]
+    detectors = [x.strip() for x in (args.detectors or ("oracle" if args.quick else ",".join(DETECTORS))).split(",")]
+    bad = [x for x in detectors if x not in DETECTORS]
     if bad:
-        p.error(f"--detectors: {', '.join(bad)} is not oracle or classical")
+        p.error(f"--detectors: {', '.join(bad)} is not {', '.join(DETECTORS[:-1])} or {DETECTORS[-1]}")
     cells = [run_cell(det, seconds) for det in detectors]
     report = {"benchmark": "pipeline", "machine": machine_info(), "seconds": seconds, "deploy": DEPLOY,
               "detectors": {c["detector"]: c for c in cells}, "targets": TARGETS}  # fmt: skip

@@ -24,9 +24,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from common.signals import StopSignal
 from services.experiment.kpi import RunResult
 from services.experiment.report import box_plots, markdown, summarise
 from services.experiment.runner import STRATEGIES, SessionError, Settings, run_session
+from services.perception.config import DETECTORS
 
 QUICK = {"participants": (0,), "runs": 1, "max_run_s": 90.0}
 """``--quick``: one participant, one run a strategy, cut off after 90 simulated seconds."""
@@ -56,8 +58,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--participants", type=_int_list, default=None, metavar="LIST", help="twin participants (default 0-15)")
     p.add_argument("--runs", type=int, default=None, help="runs a participant (default 4)")
     p.add_argument("--strategies", default=",".join(STRATEGIES), help="comma-separated (default: %(default)s)")
-    p.add_argument("--perception", choices=("oracle", "classical"), default="oracle",
-                   help="the perception's detector: ground truth with noise (default), or the classical one on the camera")
+    p.add_argument("--perception", choices=DETECTORS, default="oracle",
+                   help="the perception's detector: ground truth with noise (default), or the classical one or the learned "
+                        "network on the rendered camera")
     p.add_argument("--max-run-s", type=float, default=None, help="cut a run off after this much simulated time (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fresh", action="store_true", help="discard the folder's earlier results")
@@ -148,36 +151,41 @@ def cmd_picking(args: argparse.Namespace) -> int:
     if not args.report_only:
         results_path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in results))  # only the finished sessions
     failures = []
-    try:
-        for k, (participant, strategy) in enumerate(todo, 1):
-            t0 = time.monotonic()
-            print(f"[session {k}/{len(todo)}] participant {participant}, {strategy}: starting the cell", flush=True)
+    with StopSignal(stop):  # SIGTERM as Ctrl-C: the session's cell is stopped, not left running
+        try:
+            for k, (participant, strategy) in enumerate(todo, 1):
+                if stop.is_set():
+                    raise KeyboardInterrupt
+                t0 = time.monotonic()
+                print(f"[session {k}/{len(todo)}] participant {participant}, {strategy}: starting the cell", flush=True)
 
-            def on_run(r: RunResult) -> None:
-                with results_path.open("a") as f:
-                    f.write(json.dumps(r.to_json()) + "\n")
-                results.append(r)
-                rtf = r.cycle_time_s / max(r.wall_s, 1e-9)
-                print(f"  run {r.run}: {r.collisions} collisions ({r.contacts} contacts), {r.safety_stops} safety stops, "
-                      f"{r.robot_apples} apples by the robot, cycle {r.cycle_time_s:.1f} s{'' if r.finished else ' (cut off)'}; "
-                      f"{r.wall_s:.0f} s wall ({rtf:.1f}x real time); {len(results)}/{total_runs} runs", flush=True)  # fmt: skip
+                def on_run(r: RunResult) -> None:
+                    with results_path.open("a") as f:
+                        f.write(json.dumps(r.to_json()) + "\n")
+                    results.append(r)
+                    rtf = r.cycle_time_s / max(r.wall_s, 1e-9)
+                    print(f"  run {r.run}: {r.collisions} collisions ({r.contacts} contacts), {r.safety_stops} safety stops, "
+                          f"{r.robot_apples} apples by the robot, cycle {r.cycle_time_s:.1f} s{'' if r.finished else ' (cut off)'}; "
+                          f"{r.wall_s:.0f} s wall ({rtf:.1f}x real time); {len(results)}/{total_runs} runs", flush=True)  # fmt: skip
 
-            try:
-                while not stop.is_set() and (first := len(_mine(results, strategy, participant)) + 1) <= settings.runs:
-                    if first > 1 and not _mine(results, strategy, participant)[-1].finished:
-                        print(f"  run {first - 1} was cut off: a new session goes on from run {first}", flush=True)
-                    got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
-                    if not got:
-                        raise SessionError("the session ended without a run", folder / "cells")
-            except SessionError as exc:
-                failures.append(f"participant {participant}, {strategy}: {exc}")
-                print(f"  failed: {exc}", file=sys.stderr, flush=True)
-                continue
-            print(f"  session took {time.monotonic() - t0:.0f} s", flush=True)
-    except KeyboardInterrupt:
-        stop.set()
-        print(f"hrcell experiment: interrupted; {len(results)} runs kept in {results_path}; run again to resume", file=sys.stderr)
-        return 130
+                try:
+                    while not stop.is_set() and (first := len(_mine(results, strategy, participant)) + 1) <= settings.runs:
+                        if first > 1 and not _mine(results, strategy, participant)[-1].finished:
+                            print(f"  run {first - 1} was cut off: a new session goes on from run {first}", flush=True)
+                        got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
+                        if not got:
+                            raise SessionError("the session ended without a run", folder / "cells")
+                except SessionError as exc:
+                    failures.append(f"participant {participant}, {strategy}: {exc}")
+                    print(f"  failed: {exc}", file=sys.stderr, flush=True)
+                    continue
+                print(f"  session took {time.monotonic() - t0:.0f} s", flush=True)
+            if stop.is_set():
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            stop.set()
+            print(f"hrcell experiment: interrupted; {len(results)} runs kept in {results_path}; run again to resume", file=sys.stderr)
+            return 130
     summary = summarise(results, settings.identity(), wall_s=None if args.report_only else time.monotonic() - started)
     summary["failures"] = failures
     summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)

@@ -34,6 +34,7 @@ from common.stepclock import StepClock
 from common.supervisor import Supervisor
 from proto import Flag, topics
 from services.experiment.kpi import RunResult, Session
+from services.perception.config import DETECTORS, NEEDS
 
 log = logging.getLogger("hrcell.experiment")
 
@@ -72,8 +73,8 @@ class Settings:
             raise ValueError(f"runs must be 1 or more, not {self.runs}")
         if self.max_run_s <= 0:
             raise ValueError(f"max_run_s must be above 0, not {self.max_run_s}")
-        if self.perception not in ("oracle", "classical"):
-            raise ValueError(f"perception must be oracle or classical, not {self.perception!r}")
+        if self.perception not in DETECTORS:
+            raise ValueError(f"perception must be {', '.join(DETECTORS[:-1])} or {DETECTORS[-1]}, not {self.perception!r}")
 
     def identity(self) -> dict:
         d = dataclasses.asdict(self)
@@ -88,7 +89,7 @@ class Settings:
         waits = ", ".join(LOCKSTEP_SERVICES)
         return [
             "twin.mode=lockstep", f"twin.lockstep_services=[{waits}]", f"twin.lockstep_period_s={self.lockstep_period_s}",
-            f"twin.render={'true' if self.perception == 'classical' else 'false'}",
+            f"twin.render={'true' if 'rgb' in NEEDS[self.perception] else 'false'}",
             f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant, first_run)}",
             f"task.strategy={strategy}", f"perception.detector={self.perception}",
         ]  # fmt: skip

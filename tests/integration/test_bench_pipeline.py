@@ -1,10 +1,13 @@
-"""The pipeline benchmark runs the default cell through the CLI and writes every stage's figures."""
+"""The pipeline benchmark runs the default cell through the CLI and writes every stage's figures, for the
+detectors asked for (all three by default, the oracle alone with ``--quick``)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+
+import pytest
 
 from twin.render import render_error
 
@@ -28,3 +31,33 @@ def test_bench_pipeline_quick_writes_every_stage(tmp_path):
         assert report["camera_hz"] > 0 and stages["camera"]["p50"] > 0
     for stage in ("camera", "perception", "skeleton", "intent", "safety"):
         assert {"rate_hz", "p50", "p99", "n"} <= set(stages[stage]), stage
+
+
+def _ran(monkeypatch, *args: str) -> list[str]:
+    """The detectors ``bench.pipeline`` brings a cell up for, with the cell itself left out."""
+    from bench import pipeline
+
+    ran: list[str] = []
+
+    def fake_cell(detector: str, seconds: float) -> dict:
+        ran.append(detector)
+        stage = {"rate_hz": 1.0, "p50": 1.0, "p99": 2.0, "n": 1}
+        return {"detector": detector, "stages": dict.fromkeys(pipeline.STAGES, stage), "camera_hz": 1.0,
+                "frame_to_flag_p50_ms": 1.0, "frame_to_flag_p99_ms": 2.0, "run_dir": ""}  # fmt: skip
+
+    monkeypatch.setattr(pipeline, "run_cell", fake_cell)
+    assert pipeline.main(list(args)) == 0
+    return ran
+
+
+def test_a_full_run_measures_every_detector_and_quick_the_oracle_only(monkeypatch, capsys):
+    assert _ran(monkeypatch) == ["oracle", "classical", "learned"]
+    assert _ran(monkeypatch, "--quick") == ["oracle"]
+    assert _ran(monkeypatch, "--detectors", "learned") == ["learned"]
+
+
+def test_an_unknown_detector_is_refused_with_the_choices(monkeypatch, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        _ran(monkeypatch, "--detectors", "oracle,psychic")
+    assert stopped.value.code == 2
+    assert "--detectors: psychic is not oracle, classical or learned" in capsys.readouterr().err

@@ -63,6 +63,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     (["--strategies", "detection,psychic"], "strategies must be among detection, tracking, intent"),
     (["--participants", "a-b"], "participants are numbers and ranges"),
     (["--runs", "0"], "runs must be 1 or more"),
+    (["--perception", "psychic"], "argument --perception: invalid choice: 'psychic'"),
 ])  # fmt: skip
 def test_bad_settings_are_refused_with_the_reason(tmp_path: Path, args, reason) -> None:
     r = experiment(*args, "--out", tmp_path / "exp", timeout_s=60.0)
@@ -78,3 +79,45 @@ def test_a_run_cut_off_ends_its_session_and_a_new_one_continues_the_participant_
     assert [(x["run"], x["finished"]) for x in runs] == [(1, False), (2, False)]
     assert runs[0]["seed"] != runs[1]["seed"] and all(11.5 < x["cycle_time_s"] < 13.0 for x in runs)
     assert "a new session goes on from run 2" in r.stdout and len(list((folder / "cells").iterdir())) == 2
+
+
+def _processes_of(run_dir: Path) -> list[int]:
+    """Processes whose environment names ``run_dir`` as their run folder (the cell's services)."""
+    from common.service import RUN_DIR_ENV
+
+    needle = f"{RUN_DIR_ENV}={run_dir.resolve()}".encode()
+    pids = []
+    for env in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if needle in env.read_bytes().split(b"\0"):
+                pids.append(int(env.parent.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_sigterm_stops_the_session_s_cell_and_keeps_what_is_done(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    folder = tmp_path / "exp"
+    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "experiment", "picking", "--quick", "--out", str(folder)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180.0
+        cell = None
+        while time.monotonic() < deadline:  # until the first session's services are up
+            cells = list((folder / "cells").glob("*")) if (folder / "cells").exists() else []
+            if cells and (cells[0] / "task.log").exists() and "active" in (cells[0] / "task.log").read_text():
+                cell = cells[0]
+                break
+            time.sleep(0.5)
+        assert cell is not None, "the first session's cell did not come up"
+        assert _processes_of(cell), "the cell's services are not found by their run folder"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, out + err
+    assert "interrupted" in err and "run again to resume" in err
+    assert (cell / "run.json").exists() and _processes_of(cell) == []

@@ -12,10 +12,17 @@ Figures not in the URDF:
   axis, well under the TCP acceleration ABB quotes for the IRB 14000 (11 m/s^2, not confirmed
   offline), hence conservative.
 * Home: ABB publishes no home pose for the twin's purpose (its calibration pose has all axes at 0,
-  arms stretched forward across each other). Chosen here with pinocchio IK: each TCP 0.40 m in front of
-  the body's origin, 0.185 m to its side and 0.12 m above the base plate, gripper pointing straight
-  down, elbow out to the side and below the shoulder, every joint at least 10 % of its range from a
-  limit. The left arm is the mirror image: joints j1, j7, j4, j6 negated.
+  arms stretched forward across each other). Chosen here with the planner's IK and collision checks
+  (``services.planner``): each arm parked beside the body, its TCP 0.06 m in front of the body's
+  origin, 0.32 m to its side and 0.25 m above the base plate, gripper pointing straight down, elbow
+  out to the side and above the shoulder, every joint at least 11 % of its range from a limit, clear
+  of the bench, the other arm and itself by more than the planner's 1 cm margin. In the picking-v1
+  cell that is world (+-0.32, 0.27, 1.00), 0.15 m behind the collaborative strip and out of the
+  worker's reach, so that an arm at home never holds up the worker nor has the safety monitor stop
+  it. Of the parked poses there, this one starts the planner's IK (seeded with the arm's start) for a
+  point above an apple in the arm's areas on a configuration from which the straight descent stays
+  within the joint limits; its neighbours often do not. The left arm is the mirror image: joints j1,
+  j7, j4, j6 negated.
 """
 
 from __future__ import annotations
@@ -33,8 +40,8 @@ _ACCEL_TIME_S = 0.5
 
 #: Home per arm in URDF chain order j1, j2, j7, j3, j4, j5, j6, degrees (module docstring).
 _HOME_DEG = {
-    "right": (70.0, -92.0, -63.0, 41.0, -132.0, 89.0, -137.0),
-    "left": (-70.0, -92.0, 63.0, 41.0, 132.0, 89.0, 137.0),
+    "right": (-15.0, -84.0, -104.0, 56.0, -111.0, 15.0, 138.0),
+    "left": (15.0, -84.0, 104.0, 56.0, 111.0, 15.0, -138.0),
 }
 
 # Drives (force mode, N m/rad and N m s/rad). Gravity is compensated at load; stiffness is about

@@ -1,0 +1,24 @@
+"""``hrcell experiment picking``'s command line, parsed into the experiment's settings."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from services.experiment.cli import add_parser, settings_from
+
+
+def parse(*args: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="hrcell")
+    add_parser(parser.add_subparsers(dest="command"))
+    return parser.parse_args(["experiment", "picking", *args])
+
+
+@pytest.mark.parametrize("detector", ["oracle", "classical", "learned"])
+def test_every_detector_of_the_perception_service_is_offered(detector: str) -> None:
+    assert settings_from(parse("--quick", "--perception", detector)).perception == detector
+
+
+def test_the_default_detector_is_the_oracle() -> None:
+    assert settings_from(parse()).perception == "oracle"

@@ -82,13 +82,15 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
 
 
 def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
-    """Box plots of collisions and cycle time per strategy; their paths."""
+    """Box plots of collisions and cycle time per strategy; their paths (none when no run is done)."""
+    names = [n for n in summary["strategies"] if summary["strategies"][n]["runs"]]
+    if not names:
+        return {}
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in summary["strategies"] if summary["strategies"][n]["runs"]]
     paths = {}
     for key, label, file in (("collisions", "collisions per run", "collisions.png"),
                              ("cycle_time_s", "cycle time per run (s)", "cycle_time.png")):  # fmt: skip

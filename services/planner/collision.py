@@ -196,7 +196,10 @@ class RobotGeometry:
             root = ET.parse(srdf).getroot()
             pairs = {tuple(sorted((e.get("link1", ""), e.get("link2", "")))) for e in root.iter("disable_collisions")}
             return {p for p in pairs if p[0] and p[1]}, f"srdf {srdf.name}"
-        key = hashlib.sha256(Path(self.kin.urdf_path).read_bytes() + f"{samples}:{_PAIRS_FORMAT}".encode()).hexdigest()[:16]
+        # The pairs depend on the URDF, the sampling and the home configuration (pairs touching at home
+        # are disabled): a new home must not read the old home's pairs.
+        home = ",".join(f"{v:.6f}" for side in sorted(self.kin.arms) for v in self.kin.arm(side).home_rad)
+        key = hashlib.sha256(Path(self.kin.urdf_path).read_bytes() + f"{samples}:{_PAIRS_FORMAT}:{home}".encode()).hexdigest()[:16]
         path = cache_dir().parent / "planner" / f"{self.kin.spec.uid}-pairs-{key}.json"
         if use_cache and path.is_file():
             try:

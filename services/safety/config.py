@@ -130,6 +130,9 @@ class ForceConfig:
     """F_co at or above this is DANGER at once (F_e: one contact region at k_b, or several superposed)."""
     danger_after_s: float = 1.5
     """The duration criterion: WARNING held this long becomes DANGER (0: never)."""
+    still_speed_m_s: float = 0.01
+    """An arm whose capsules' ends all move slower than this stands still: the duration criterion's
+    exposure does not grow, and restarts after ``release_s`` (``force.LevelTracker``), m/s."""
     release_s: float = 0.2
     """A level holds until the force has stayed below its threshold this long (no chatter on noise)."""
     contact_spacing_m: float = 0.2
@@ -149,6 +152,8 @@ class ForceConfig:
             raise ValueError(f"contact_spacing_m must be >= 0, got {self.contact_spacing_m}")
         if not (self.danger_after_s >= 0 and self.release_s >= 0 and 0 <= self.warning_max_scale <= 1):
             raise ValueError("danger_after_s and release_s must be >= 0, warning_max_scale in [0, 1]")
+        if not self.still_speed_m_s >= 0:
+            raise ValueError(f"still_speed_m_s must be >= 0, got {self.still_speed_m_s}")
 
 
 @dataclass

@@ -290,7 +290,9 @@ class SafetyCore:
         body_force = virtual_force(col_min[pick][counted], cfg.force)
         f_co = float(np.linalg.norm(superposed_force(body_force, direction[col_row[pick], pick][counted])))
         tracker = self.levels[arm]
-        level = tracker.update(f_co, now_s) if update_level else SafetyLevel.DANGER
+        ends = np.concatenate([robot.va_m_s, robot.vb_m_s]).reshape(-1, 3)
+        moving = bool(len(ends)) and float(np.linalg.norm(ends, axis=1).max()) > cfg.force.still_speed_m_s
+        level = tracker.update(f_co, now_s, moving) if update_level else SafetyLevel.DANGER
         force_scale = force_speed_scale(level, f_co, cfg.force)
 
         j0, c0 = np.unravel_index(int(np.argmin(dist)), dist.shape)

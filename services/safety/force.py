@@ -68,35 +68,54 @@ def superposed_force(forces_n, directions) -> np.ndarray:
 class LevelTracker:
     """The safety state of one arm from F_co over time.
 
-    Raw level at each instant: DANGER when F_co >= ``danger_force_n``, or when it has been at or above
-    ``warning_force_n`` for ``danger_after_s`` (the duration criterion); WARNING when at or above
-    ``warning_force_n``; else SAFE. Rising is immediate; falling waits until the raw level has stayed
-    lower for ``release_s``: the level is the highest raw level of the last ``release_s``.
+    Raw level at each instant: DANGER when F_co >= ``danger_force_n``, or when the arm has moved with
+    F_co at or above ``warning_force_n`` for ``danger_after_s`` (the duration criterion: the worker's
+    exposure to a moving arm nearby); WARNING when at or above ``warning_force_n``; else SAFE. Rising is
+    immediate; falling waits until the raw level has stayed lower for ``release_s``: the level is the
+    highest raw level of the last ``release_s``.
+
+    The exposure counts while the arm moves (``update(..., moving=True)``, the default) and restarts when
+    F_co falls below the warning threshold or when the arm has stood still for ``release_s``: an arm
+    stopped by the criterion gets going again (slowly, at WARNING) and is stopped again after another
+    ``danger_after_s`` of motion. Counted over standing time as well, the criterion would hold an arm
+    stopped for as long as a worker stands within the warning distance of it, and a worker who waits
+    for that arm to move away never would (measured: the default cell's runs then ran into their time
+    limit with the robot held at DANGER).
     """
 
     def __init__(self, config: ForceConfig):
         self.config = config
-        self._above_warning_since: float | None = None
         self._last_seen: dict[SafetyLevel, float] = {}
         self.level = SafetyLevel.SAFE
         self.duration_s = 0.0
+        """The exposure: time moving at WARNING force or above since it last restarted, s."""
+        self._last_time_s: float | None = None
+        self._still_since_s: float | None = None
+        self._above = False
 
-    def raw_level(self, force_n: float, time_s: float) -> SafetyLevel:
+    def raw_level(self, force_n: float, time_s: float, moving: bool = True) -> SafetyLevel:
         cfg = self.config
-        if force_n >= cfg.warning_force_n:
-            if self._above_warning_since is None or time_s < self._above_warning_since:
-                self._above_warning_since = time_s
-            self.duration_s = time_s - self._above_warning_since
-        else:
-            self._above_warning_since = None
+        dt = 0.0 if self._last_time_s is None or time_s < self._last_time_s else time_s - self._last_time_s
+        self._last_time_s = time_s
+        if moving:
+            self._still_since_s = None
+        elif self._still_since_s is None or time_s < self._still_since_s:
+            self._still_since_s = time_s
+        above, was_above = force_n >= cfg.warning_force_n, self._above
+        self._above = above
+        if not above:
             self.duration_s = 0.0
-        if force_n >= cfg.danger_force_n or (cfg.danger_after_s > 0 and self.duration_s >= cfg.danger_after_s):
+        elif self._still_since_s is not None and time_s - self._still_since_s >= cfg.release_s:
+            self.duration_s = 0.0
+        elif moving and was_above:
+            self.duration_s += dt
+        if force_n >= cfg.danger_force_n or (cfg.danger_after_s > 0 and self.duration_s >= cfg.danger_after_s - 1e-9):
             return SafetyLevel.DANGER
         return SafetyLevel.WARNING if force_n >= cfg.warning_force_n else SafetyLevel.SAFE
 
-    def update(self, force_n: float, time_s: float) -> SafetyLevel:
-        """Take F_co (N) at ``time_s`` (s); the level now."""
-        raw = self.raw_level(force_n, time_s)
+    def update(self, force_n: float, time_s: float, moving: bool = True) -> SafetyLevel:
+        """Take F_co (N) at ``time_s`` (s), and whether the arm moves; the level now."""
+        raw = self.raw_level(force_n, time_s, moving)
         self._last_seen[raw] = time_s
         level = SafetyLevel.SAFE
         for candidate in _ORDER:
@@ -108,9 +127,11 @@ class LevelTracker:
 
     def reset(self) -> None:
         """Forget the history (the arm's data went stale: start again from what comes next)."""
-        self._above_warning_since = None
         self._last_seen.clear()
         self.duration_s = 0.0
+        self._last_time_s = None
+        self._still_since_s = None
+        self._above = False
         self.level = SafetyLevel.SAFE
 
 

@@ -33,6 +33,10 @@ class Config:
     stops the arms on a stale skeleton anyway)."""
     object_height_tolerance_m: float = 0.03
     """A detected apple counts as on the bench when its centre is this close to resting height."""
+    occupied_margin_m: float = 0.15
+    """The fringe of an occupied area (``strategy.occupied_areas``): the areas within this of a present
+    wrist in the collaborative region, or of the centre of the area a hand is predicted to reach, are
+    occupied too (0: only the area itself)."""
     occupied_hold_s: float = 2.0
     """An area stays occupied this long after the last evidence of a hand in or headed for it (so that a
     flickering label does not make an arm switch back and forth: at 0.8 s the default cell's right arm
@@ -47,6 +51,8 @@ class Config:
             raise ValueError(f"strategy {self.strategy!r} is not one of {', '.join(STRATEGIES)}")
         if self.decision_hz <= 0:
             raise ValueError("decision_hz must be above 0")
+        if not self.occupied_margin_m >= 0:
+            raise ValueError(f"occupied_margin_m must be >= 0, got {self.occupied_margin_m}")
 
 
 PORTS = Ports(

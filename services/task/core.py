@@ -84,6 +84,11 @@ class CycleConfig:
     target_lost_s: float = 0.3
     """A target no longer seen where it lay (the worker took it, or pushed it away) for this long is
     given up before the grasp, s: the arm takes another (SWITCH), or goes home when there is none."""
+    hidden_radius_m: float = 0.08
+    """While the gripper is above the target and within this of it horizontally, a target that no
+    detection shows is hidden by the arm (a camera above the bench cannot see under the gripper), not
+    gone: the arm goes on, and the grasp check tells whether it was there (m). A detection of the same
+    object elsewhere still means it moved."""
     target_moved_m: float = 0.03
     """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
     max_plan_failures: int = 3
@@ -108,6 +113,8 @@ class ArmView:
     holding: bool = False
     arm_area: str | None = None
     """The task area under the gripper, when it is over the bench."""
+    gripper_m: np.ndarray | None = None
+    """Where the gripper is (world frame, m), when the arm's joints are known."""
 
 
 @dataclass
@@ -198,7 +205,7 @@ class ArmCycle:
         new targets keep away from (``CycleConfig.keep_away_m``)."""
         actions: list[Action] = []
         self.avoid_m = tuple(avoid_m)
-        if self._target_gone(now_s, apples):
+        if self._target_gone(now_s, apples, view):
             gone = self.target.object_id
             self.flag = Flag.SWITCH
             self.target, self._gripper_step, self.wait_until_s = None, "", now_s
@@ -239,15 +246,19 @@ class ArmCycle:
             self._start_pick(apples, occupied, taken, motion, actions)
         return actions
 
-    def _target_gone(self, now_s: float, apples: Sequence[Apple]) -> bool:
+    def _target_gone(self, now_s: float, apples: Sequence[Apple], view: ArmView) -> bool:
         """Whether the target, before the fingers close on it, has not been seen where it lay for
-        ``target_lost_s``."""
+        ``target_lost_s`` (and is not just hidden under the gripper: ``hidden_radius_m``)."""
         if self.target is None or self.phase not in (Phase.APPROACH, Phase.DESCEND) or self._gripper_step == "close":
             self._target_seen_s = now_s
             return False
-        here = any(a.object_id == self.target.object_id
-                   and np.linalg.norm(np.asarray(a.centre_m) - self.target.centre_m) <= self.config.target_moved_m
-                   for a in apples)  # fmt: skip
+        same = [a for a in apples if a.object_id == self.target.object_id]
+        here = any(np.linalg.norm(np.asarray(a.centre_m) - self.target.centre_m) <= self.config.target_moved_m
+                   for a in same)  # fmt: skip
+        if not same and view.gripper_m is not None:
+            g = np.asarray(view.gripper_m, float)
+            over = float(np.linalg.norm(g[:2] - self.target.centre_m[:2])) <= self.config.hidden_radius_m
+            here = over and g[2] > self.target.centre_m[2]
         if here:
             self._target_seen_s = now_s
         return now_s - self._target_seen_s >= self.config.target_lost_s

@@ -150,7 +150,8 @@ class Task(Service[Config]):
         sent = self._sent_seq.get(arm)
         execution = st.state if st is not None and sent is not None and st.trajectory_seq == sent and st.trajectory_source == self.name else None
         return ArmView(execution=execution, gripper_width_m=None if g is None else g.width_m,
-                       holding=False if g is None else g.holding, arm_area=self.motion.area_under(arm, self.layout))  # fmt: skip
+                       holding=False if g is None else g.holding, arm_area=self.motion.area_under(arm, self.layout),
+                       gripper_m=self.motion.gripper_position(arm))  # fmt: skip
 
     # --- the loop
     def decide(self) -> None:
@@ -164,7 +165,7 @@ class Task(Service[Config]):
             for cycle in self.cycles.values():
                 cycle.reset()
         seen = occupied_areas(self.layout, hands, self.config.strategy, distance_m=self.config.presence_distance_m,
-                              speed_m_s=self.config.presence_speed_m_s)  # fmt: skip
+                              speed_m_s=self.config.presence_speed_m_s, margin_m=self.config.occupied_margin_m)  # fmt: skip
         for area in seen:
             self._occupied_at[area] = now
         occupied = {a for a, t in self._occupied_at.items() if now - t <= self.config.occupied_hold_s}

@@ -17,6 +17,12 @@ A hand counts as present (the paper's gating, which keeps the robot non-collabor
 does something else) when its wrist is within ``presence_distance_m`` of the collaborative region, or
 moves toward it faster than ``presence_speed_m_s``. Area B is split into BL and BR (one per arm); a hand
 in or headed for B occupies both halves.
+
+An occupied area has a fringe, ``margin_m``: the task areas within that distance of the present wrist
+(tracking) or of the predicted area's centre (intent) are occupied too. The areas are 25 cm wide and
+the safety monitor stops an arm whose gripper is within the protective distance of a reaching hand
+(about 0.4 m at 1.2 m/s): without the fringe, the arm leaves the area a hand goes to for the one next
+to it, a few cm from the hand, and is stopped there all the same.
 """
 
 from __future__ import annotations
@@ -77,11 +83,27 @@ def _task_areas_of_intent(label: str) -> set[str]:
     return set()
 
 
+def _within(layout: Layout, xy: Sequence[float], margin_m: float) -> set[str]:
+    """The collaborative task areas within ``margin_m`` (horizontally) of a point."""
+    return {a.name for a in layout.collaborative_areas() if a.distance_xy(float(xy[0]), float(xy[1])) <= margin_m}
+
+
+def _intent_centre(layout: Layout, label: str) -> tuple[float, float]:
+    """The centre of an intent area (A, B or C; B is BL and BR together)."""
+    parts = [layout.area(n) for n in _task_areas_of_intent(label)]
+    xs = [x for a in parts for x in a.x_m]
+    ys = [y for a in parts for y in a.y_m]
+    return ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2)
+
+
 def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: str, *, distance_m: float,
-                   speed_m_s: float) -> set[str]:  # fmt: skip
-    """The task areas (A, BL, BR, C) the arms must keep away from under ``strategy``."""
+                   speed_m_s: float, margin_m: float = 0.0) -> set[str]:  # fmt: skip
+    """The task areas (A, BL, BR, C) the arms must keep away from under ``strategy``: those a present
+    hand is in (and, for ``intent``, is predicted to reach), with their fringe of ``margin_m``."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy {strategy!r} is not one of {STRATEGIES}")
+    if not margin_m >= 0:
+        raise ValueError(f"margin_m must be >= 0, got {margin_m}")
     if strategy == "detection":
         return set()
     out: set[str] = set()
@@ -91,8 +113,10 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
         now = layout.task_area_of(hand.wrist_m)
         if layout.intent_name(now) in COLLABORATIVE:
             out |= {"BL", "BR"} if now in ("BL", "BR") else {now}
+            out |= _within(layout, hand.wrist_m, margin_m)
         if strategy == "intent" and hand.intent not in (NON_COLLABORATIVE, UNKNOWN):
             out |= _task_areas_of_intent(hand.intent)
+            out |= _within(layout, _intent_centre(layout, hand.intent), margin_m)
     return out
 
 

@@ -58,3 +58,9 @@ def test_reductions_compare_means_per_run_when_strategies_have_unequal_runs():
     partial = runs("intent", [2], [50]) + runs("tracking", [1, 3, 2, 2], [50, 50, 50, 50])
     s = summarise(partial, {**SETTINGS, "strategies": ["tracking", "intent"]})
     assert s["reduction_vs_tracking"] == 0.0  # 2 a run against 2 a run (the totals, 2 against 8, would say 75%)
+
+
+def test_a_report_of_nothing_done_has_no_plots_and_still_reads(tmp_path):
+    s = summarise([], SETTINGS)
+    assert box_plots(s, tmp_path) == {} and list(tmp_path.iterdir()) == []
+    assert "intent" in markdown(s, {})

@@ -99,3 +99,24 @@ def test_bad_force_settings_are_refused():
         ForceConfig(warning_force_n=200.0, danger_force_n=140.0)
     with pytest.raises(ValueError, match="k_a_m"):
         ForceConfig(k_a_m=0.0)
+
+
+def test_the_exposure_counts_while_the_arm_moves_and_restarts_when_it_has_stood_still():
+    cfg = ForceConfig(warning_force_n=30.0, danger_force_n=100.0, danger_after_s=1.0, release_s=0.2)
+    tr = LevelTracker(cfg)
+    for k in range(10):
+        tr.update(40.0, k / 10, moving=k < 5)  # 0.4 s moving, then still
+    # Still from 0.5 s on: the exposure stopped at 0.4 s, then restarted once still for 0.2 s.
+    assert tr.duration_s == 0.0 and tr.level is SafetyLevel.WARNING
+    levels = [tr.update(40.0, 1.0 + k / 10, moving=True) for k in range(12)]
+    # Moving again from 0.9 s (an interval counts as the arm was at its end): 1.0 s of motion at 1.9 s.
+    assert levels[:9] == [SafetyLevel.WARNING] * 9 and levels[9] is SafetyLevel.DANGER
+    # The arm stops for the DANGER: after standing still for release_s, the worker is no longer
+    # exposed to its motion, and the level falls back to WARNING (the arm goes on, slowly).
+    t = 2.2
+    out = []
+    for k in range(6):
+        out.append(tr.update(40.0, t + k / 10, moving=False))
+    assert out[0] is SafetyLevel.DANGER and out[-1] is SafetyLevel.WARNING
+    # A force at the danger threshold stops it whatever it does.
+    assert tr.update(120.0, 3.0, moving=False) is SafetyLevel.DANGER

@@ -177,3 +177,26 @@ def test_a_target_taken_before_the_grasp_is_given_up_for_another_or_for_home():
     # And taken too, with nothing else left: home.
     run.tick(apples=[], finish=False)
     assert run.c.target is None and run.m.calls[-1] == ("home", "left")
+
+
+def test_a_target_unseen_under_the_gripper_is_hidden_not_gone():
+    run = Run(ArmCycle("left", L))
+    run.tick(finish=False)
+    target = run.c.target
+    assert target.object_id == 1
+    above = target.centre_m + np.array([0.03, 0.0, 0.10])  # 3 cm off, 10 cm up: the camera cannot see it
+    for k in range(3):
+        run.c.tick(run.t + 0.2 * (k + 1), ArmView(execution=MOVING, gripper_m=above), [APPLES[1]], set(), set(), run.m)
+    assert run.c.target is target and run.c.flag is Flag.GO
+    # Seen elsewhere with the same id: it moved, hidden or not.
+    moved = apple(1, 0.30, 0.05)
+    run.c.tick(run.t + 0.8, ArmView(execution=MOVING, gripper_m=above), [moved, APPLES[1]], set(), set(), run.m)
+    run.c.tick(run.t + 1.2, ArmView(execution=MOVING, gripper_m=above), [moved, APPLES[1]], set(), set(), run.m)
+    assert run.c.reason == "target 1 gone"
+    # Unseen with the gripper away from it (or below it): gone.
+    run2 = Run(ArmCycle("left", L))
+    run2.tick(finish=False)
+    away = run2.c.target.centre_m + np.array([0.15, 0.0, 0.10])
+    run2.c.tick(run2.t + 0.2, ArmView(execution=MOVING, gripper_m=away), [APPLES[1]], set(), set(), run2.m)
+    run2.c.tick(run2.t + 0.6, ArmView(execution=MOVING, gripper_m=away), [APPLES[1]], set(), set(), run2.m)
+    assert run2.c.reason == "target 1 gone"

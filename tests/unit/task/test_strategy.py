@@ -41,6 +41,26 @@ def test_each_strategy_occupies_what_it_knows():
         occupied_areas(L, hands, "psychic", **GATE)
 
 
+def test_an_occupied_area_has_a_fringe_of_margin_m():
+    near_bl = {"left": hand(0.30, 0.0), "right": None}  # in A, 5 cm from BL
+    far_in_a = {"left": hand(0.45, 0.0), "right": None}  # in A, 20 cm from BL
+    assert occupied_areas(L, near_bl, "tracking", **GATE, margin_m=0.15) == {"A", "BL"}
+    assert occupied_areas(L, far_in_a, "tracking", **GATE, margin_m=0.15) == {"A"}
+    assert occupied_areas(L, near_bl, "tracking", **GATE) == {"A"}  # no fringe by default
+    # Intent: the fringe of the predicted area is measured from its centre (A's is 12.5 cm from BL;
+    # B's centre lies on the BL-BR edge, 25 cm from A and C).
+    headed_a = {"left": hand(0.45, -0.16, intent="A"), "right": None}
+    assert occupied_areas(L, headed_a, "intent", **GATE, margin_m=0.15) == {"A", "BL"}
+    assert occupied_areas(L, headed_a, "intent", **GATE, margin_m=0.10) == {"A"}
+    headed_b = {"left": hand(0.0, -0.16, intent="B"), "right": None}
+    assert occupied_areas(L, headed_b, "intent", **GATE, margin_m=0.15) == {"BL", "BR"}
+    assert occupied_areas(L, headed_b, "intent", **GATE, margin_m=0.25) == {"A", "BL", "BR", "C"}
+    # A hand outside the collaborative region occupies nothing by where it is, fringe or not.
+    assert occupied_areas(L, {"left": hand(0.30, -0.16), "right": None}, "tracking", **GATE, margin_m=0.15) == set()
+    with pytest.raises(ValueError, match="margin_m"):
+        occupied_areas(L, near_bl, "tracking", **GATE, margin_m=-0.1)
+
+
 def apple(i, x, y):
     return Apple(i, np.array([x, y, L.table_height_m + 0.035]))
 

@@ -7,15 +7,16 @@ from dataclasses import dataclass, field
 from common.ports import Input, Ports
 from proto import topics
 from services.perception.classical import ClassicalConfig
-from services.perception.learned import LearnedConfig
+from services.perception.learned import CLASSES, LearnedConfig
 
 
 @dataclass
 class Config:
     detector: str = "oracle"
     """``oracle``: the twin's ground truth with a calibrated noise model (``core.OracleDetector``; needs
-    the ``scene`` input); ``classical``: apples found in the RGB-D frames by what rises above the bench
-    top (``classical.ClassicalDetector``; needs ``rgb``, ``depth`` and ``camera_info``); ``learned``: the
+    the ``scene`` input); ``classical``: apples, shoe soles and task boxes found in the RGB-D frames by
+    what rises above the bench top (``classical.ClassicalDetector``; needs ``rgb``, ``depth`` and
+    ``camera_info``); ``learned``: the
     objects a small network trained on twin renders finds in the RGB-D frames (``learned.LearnedDetector``;
     needs the same inputs as ``classical``)."""
     layout: str = "picking-v1"
@@ -27,7 +28,8 @@ class Config:
     camera_id: str = "kinect"
     """The camera whose frames (and intrinsics) the detections refer to."""
     classes: list[str] = None  # type: ignore[assignment]
-    """Object classes to report (default: apple)."""
+    """Object classes to report, whichever detector finds them (default: every class of
+    ``learned.CLASSES``: apple, shoe_sole, box)."""
     centroid_sigma_m: float = 0.004
     """Oracle: standard deviation of the centroid error, per axis, m."""
     miss_rate: float = 0.02
@@ -38,7 +40,7 @@ class Config:
 
     def __post_init__(self) -> None:
         if self.classes is None:
-            self.classes = ["apple"]
+            self.classes = list(CLASSES)
         if self.detector not in DETECTORS:
             raise ValueError(f"detector {self.detector!r}: the detectors are {', '.join(DETECTORS)}")
         if self.centroid_sigma_m < 0 or not 0 <= self.miss_rate < 1:

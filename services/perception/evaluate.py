@@ -1,14 +1,15 @@
 """``hrcell perception eval``: the classical and the learned detector on held-out twin scenes; per detector
-its precision, recall, 3D centroid error and time a frame (for the learned one also its network's
-alone, through onnxruntime), printed and (``--json``) written.
+and per class its precision, recall and 3D centroid error, and its time a frame (for the learned one
+also its network's alone, through onnxruntime), printed and (``--json``) written.
 
 The scenes: ``--scenes`` (default 300; 40 with ``--quick``) of the ``heldout`` split
 (``scenes.SPLITS``: other seeds than training and validation, and lighting, clutter, camera jitter and
 depth noise partly outside their ranges), rendered here (the same scenes every time) unless ``--data``
 names a file ``hrcell perception dataset`` wrote.
 
-The rule (``match_scene``): the true objects to find are those with at least ``VISIBLE_MIN_PX`` pixels
-in view (the renderer's segmentation); a detection matches a true object of its class when its 3D
+The rule (``match_scene``): the true objects to find are those with at least their class's
+``VISIBLE_MIN_PX`` pixels in view (the renderer's segmentation; a sole or a box seen by fewer, less than
+about half of it, cannot be placed by the part in view); a detection matches a true object of its class when its 3D
 centroid lies within ``MATCH_DISTANCE_M`` of the object's true centre, closest pairs first, each object
 and detection matched at most once. A detection matched to an object that is in view by fewer pixels is
 not counted either way (finding it is no error, missing it neither). Precision: matched / counted
@@ -31,8 +32,15 @@ import numpy as np
 from proto import DetectedObject
 
 MATCH_DISTANCE_M = 0.02
-VISIBLE_MIN_PX = 5
-"""An object with fewer pixels in view is not one a detector must find (a full apple has 9-13 at the cell's camera)."""
+VISIBLE_MIN_PX = {"apple": 5, "shoe_sole": 80, "box": 60}
+"""Per class, an object with fewer pixels in view is not one a detector must find: a full apple has
+9-13 at the cell's camera, a sole 160-190, a box 120-320 (the smallest, 12 x 12 x 8 cm, about 120)."""
+DEFAULT_VISIBLE_MIN_PX = 5
+"""For a class ``VISIBLE_MIN_PX`` does not name."""
+
+
+def visible_min_px(class_name: str) -> int:
+    return VISIBLE_MIN_PX.get(class_name, DEFAULT_VISIBLE_MIN_PX)
 DEFAULT_SCENES, QUICK_SCENES = 300, 40
 DETECTORS = ("classical", "learned")
 
@@ -69,10 +77,12 @@ class Tally:
 
 
 def match_scene(found: Sequence[DetectedObject], class_names: Sequence[str], centres_m: np.ndarray, classes: np.ndarray,
-                pixels: np.ndarray, *, max_distance_m: float = MATCH_DISTANCE_M, min_pixels: int = VISIBLE_MIN_PX) -> Tally:
+                pixels: np.ndarray, *, max_distance_m: float = MATCH_DISTANCE_M, min_pixels: int | None = None) -> Tally:
     """One frame's tally (see the module's doc): ``found`` against its true objects' centres (M, 3) m,
-    class indices into ``class_names`` (M,) and pixels in view (M,)."""
+    class indices into ``class_names`` (M,) and pixels in view (M,); ``min_pixels``: the pixels an
+    object to find needs, every class's (default: its class's ``VISIBLE_MIN_PX``)."""
     seen = np.nonzero(pixels > 0)[0]
+    need = np.array([min_pixels if min_pixels is not None else visible_min_px(class_names[int(k)]) for k in classes], int)
     pairs = []
     for d, obj in enumerate(found):
         c = np.asarray(obj.centroid_m, float)
@@ -89,29 +99,37 @@ def match_scene(found: Sequence[DetectedObject], class_names: Sequence[str], cen
             continue
         used_d.add(d)
         used_t.add(t)
-        if pixels[t] >= min_pixels:
+        if pixels[t] >= need[t]:
             tally.matched += 1
             tally.errors_m.append(dist)
         else:
             tally.ignored += 1
     tally.false = len(found) - len(used_d)
-    tally.missed = int(sum(1 for t in seen if pixels[t] >= min_pixels and int(t) not in used_t))
+    tally.missed = int(sum(1 for t in seen if pixels[t] >= need[t] and int(t) not in used_t))
     return tally
 
 
 def evaluate(detect: Callable[[int], list[DetectedObject]], scenes: Any, min_confidence: float) -> dict[str, Any]:
     """A detector (``detect(i)``: scene ``i``'s objects) over ``scenes`` (a ``scenes.SceneSet``): the
-    tally's summary, with the detection time per frame (ms)."""
+    tally's summary over every class, each class's (``classes``) and the detection time per frame (ms).
+    A detection of a class the scenes do not hold counts as false in the summary over every class."""
     names = [c.name for c in scenes.classes]
     total, times = Tally(), []
+    per_class = {name: Tally() for name in names}
     for i in range(len(scenes)):
         t0 = time.perf_counter()
         found = [o for o in detect(i) if o.confidence >= min_confidence]
         times.append(time.perf_counter() - t0)
         idx = scenes.objects_of(i)
-        total.add(match_scene(found, names, scenes.object_centre_m[idx], scenes.object_class[idx], scenes.object_pixels[idx]))
+        centres, classes, pixels = scenes.object_centre_m[idx], scenes.object_class[idx], scenes.object_pixels[idx]
+        total.add(match_scene(found, names, centres, classes, pixels))
+        for k, name in enumerate(names):
+            mine = classes == k
+            per_class[name].add(match_scene([o for o in found if o.class_name == name], names, centres[mine],
+                                            classes[mine], pixels[mine]))  # fmt: skip
     ms = np.asarray(times) * 1e3
-    return {**total.summary(), "detect_ms": {"median": float(np.median(ms)), "p90": float(np.percentile(ms, 90))}}
+    return {**total.summary(), "classes": {name: t.summary() for name, t in per_class.items()},
+            "detect_ms": {"median": float(np.median(ms)), "p90": float(np.percentile(ms, 90))}}
 
 
 def network_timing(detector: Any, scenes: Any, frames: int = 50) -> dict[str, Any]:
@@ -202,12 +220,19 @@ def run(args: argparse.Namespace) -> int:
         report["detectors"][name] = evaluate(detect, scenes, service.min_confidence)
     if "learned" in detectors:
         report["detectors"]["learned"]["network_ms"] = network_timing(detectors["learned"], scenes)
+    names = [c.name for c in scenes.classes]
     objects = scenes.object_pixels
+    need = np.array([visible_min_px(names[int(k)]) for k in scenes.object_class], int).reshape(-1)
+
+    def counts(of: np.ndarray) -> dict[str, int]:
+        return {"placed": int(of.sum()), "to_find": int((of & (objects >= need)).sum()),
+                "in_view_below_min_px": int((of & (objects > 0) & (objects < need)).sum())}
+
     report.update({
         "scenes": len(scenes), "split": scenes.meta["split"],
-        "objects": {"placed": int(len(objects)), "to_find": int((objects >= VISIBLE_MIN_PX).sum()),
-                    "in_view_below_min_px": int(((objects > 0) & (objects < VISIBLE_MIN_PX)).sum())},
-        "settings": {"match_distance_m": MATCH_DISTANCE_M, "visible_min_px": VISIBLE_MIN_PX,
+        "objects": {**counts(np.ones(len(objects), bool)),
+                    "classes": {name: counts(scenes.object_class == k) for k, name in enumerate(names)}},
+        "settings": {"match_distance_m": MATCH_DISTANCE_M, "visible_min_px": {n: visible_min_px(n) for n in names},
                      "min_confidence": service.min_confidence, "seed": scenes.meta["seed"],
                      "start": scenes.meta["start"], "split_seed": scenes.meta["split_seed"],
                      "data": args.data, "camera": scenes.meta["camera"], "randomisation": scenes.meta["randomisation"],
@@ -215,13 +240,14 @@ def run(args: argparse.Namespace) -> int:
                      "model_training": detectors["learned"].meta.training if "learned" in detectors else None},
         "command": command_line(), "render_s": render_s, "seconds": time.perf_counter() - t0,
     })  # fmt: skip
-    rows = [{"detector": name, "precision": r["precision"], "recall": r["recall"], "matched": r["matched"],
-             "false": r["false_detections"], "missed": r["missed"],
-             "err_mean_mm": _mm(r["centroid_error_m"]["mean"]), "err_median_mm": _mm(r["centroid_error_m"]["median"]),
-             "err_p90_mm": _mm(r["centroid_error_m"]["p90"]), "detect_ms": r["detect_ms"]["median"]}
-            for name, r in report["detectors"].items()]  # fmt: skip
-    print(f"{len(scenes)} {scenes.meta['split']} scenes, {report['objects']['to_find']} objects to find "
-          f"(match within {MATCH_DISTANCE_M * 100:.0f} cm, objects with {VISIBLE_MIN_PX} px or more in view)")
+    rows = [{"detector": name, "class": cls, "precision": c["precision"], "recall": c["recall"], "matched": c["matched"],
+             "false": c["false_detections"], "missed": c["missed"],
+             "err_mean_mm": _mm(c["centroid_error_m"]["mean"]), "err_median_mm": _mm(c["centroid_error_m"]["median"]),
+             "err_p90_mm": _mm(c["centroid_error_m"]["p90"]), "detect_ms": r["detect_ms"]["median"]}
+            for name, r in report["detectors"].items() for cls, c in (("all", r), *r["classes"].items())]  # fmt: skip
+    found = ", ".join(f"{c['to_find']} {n} ({visible_min_px(n)} px or more in view)" for n, c in report["objects"]["classes"].items())
+    print(f"{len(scenes)} {scenes.meta['split']} scenes, objects to find: {found}; a match within "
+          f"{MATCH_DISTANCE_M * 100:.0f} cm")  # fmt: skip
     print_table(rows, list(rows[0]))
     if "learned" in detectors:
         t = report["detectors"]["learned"]["network_ms"]

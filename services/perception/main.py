@@ -2,7 +2,8 @@
 
 Consumes, for the oracle detector, the twin's ``scene/moving`` shapes and the camera's ``camera_info``;
 for the classical and the learned ones, the camera's ``rgb`` and ``depth`` images (paired by capture
-time) and its ``camera_info``; produces ``objects`` (``DetectedObjects``: class, confidence, 2D box, 3D centroid in the world frame).
+time) and its ``camera_info``; produces ``objects`` (``DetectedObjects``: class, confidence, 2D box, 3D
+centroid in the world frame) of the classes of ``Config.classes``.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class Perception(Service[Config]):
         except ValueError as exc:
             self.bus.stats.reject(key, f"frame {stamp}: {exc}")
             return
-        kept = [o for o in found if o.confidence >= self.config.min_confidence]
+        kept = [o for o in found if o.confidence >= self.config.min_confidence and o.class_name in self.config.classes]
         with self._lock:
             objects = self.tracker.assign(kept, stamp / 1e9)
         header = proto.Header(capture_time_ns=stamp, sim_step=msg.header.sim_step, frame_id="world")

@@ -4,17 +4,26 @@ dataset``).
 
 A scene is the ``picking-v1`` cell with Baxter, seen by the cell's camera (the twin's ``camera`` of a
 deploy file, ``--camera-from``), with what a split's ``Randomisation`` draws: the lights (ambient,
-directional and point: intensity, direction, colour), the apples (how many, where: on the bench, in the
-robot's buffers, in the worker's tray; their colour), clutter (boxes of any colour and size on the
-bench, the worker's arms reaching over it, the robot's arms away from home), the camera's pose (a shift
-of a few cm and a tilt of a few degrees) and depth noise. The labels come from the renderer's instance
-ids: each object's pixels, its box and the mean of its pixels; its true 3D centre comes from the scene.
+directional and point: intensity, direction, colour), the objects of the classes asked for (``PLACERS``:
+apples on the bench, in the robot's buffers or the worker's tray; shoe soles lying flat in the task
+areas; the task's parts boxes standing on the bench; each at any yaw, in colours around their class's),
+clutter (small boxes of other colours on the bench, the worker's arms reaching over it, the robot's
+arms away from home), the camera's pose (a shift of a few cm and a tilt of a few degrees) and depth
+noise. The labels come from the renderer's instance ids: each object's pixels, its box and the mean of
+its pixels; its true 3D centre (a sole's: the centroid of its outline's area, half its thickness up; a
+box's: the middle of the cuboid) comes from the scene.
+
+What tells a task box from clutter: a task box is one of ``box_sizes_m`` (at least 12 cm a side, 7-12
+cm tall) in a cardboard or plain colour (``box_colours``); a clutter box is at most ``2 *
+box_half_size_m[1]`` (8 cm) along every side and its colour is drawn at least ``clutter_colour_gap``
+away (per channel) from every task box's colour.
 
 Splits (``SPLITS``) differ by seed and, for ``heldout``, by range: its lighting, camera jitter, depth
-noise and clutter reach outside the training ranges, its worker is another person and its apples'
-colours vary more. Scene ``i`` of a split is drawn from ``numpy.random.default_rng([split seed, seed,
-i])``, so a scene is the same however many are rendered around it; the cell is rebuilt every
-``SCENES_PER_BUILD`` scenes with another worker and other box sizes.
+noise and clutter reach outside the training ranges, its worker is another person and the colours of
+its apples, soles and boxes vary more. Scene ``i`` of a split is drawn from
+``numpy.random.default_rng([split seed, seed, i])``, so a scene is the same however many are rendered
+around it; the cell is rebuilt every ``SCENES_PER_BUILD`` scenes with another worker and other clutter
+box sizes (the task boxes' sizes are the split's ``box_sizes_m``).
 
 File format ``FORMAT`` (``save_scenes`` / ``load_scenes``), N scenes of H x W px, M objects:
 
@@ -46,7 +55,7 @@ import numpy as np
 
 from common.layout import PICKING_V1, Layout
 from proto import CameraInfo, Header, Pose
-from services.perception.learned import APPLE, ObjectClass
+from services.perception.learned import APPLE, BOX, SHOE_SOLE, ObjectClass
 from twin.camera_config import CameraConfig
 
 FORMAT = "hrcell-perception-scenes/1"
@@ -55,6 +64,10 @@ SCENES_PER_BUILD = 50
 """Scenes rendered from one build of the cell (its worker and box sizes) before it is rebuilt."""
 MAX_APPLES = 12
 MAX_BOXES = 6
+"""Clutter boxes."""
+MAX_SOLES = 2
+MAX_TASK_BOXES = 2
+"""Task boxes of each of ``box_sizes_m`` the cell holds (a scene shows at most ``task_boxes[1]`` in all)."""
 _HIDDEN_Z_M = -5.0
 """Where unused objects wait: under the floor, which hides them from the camera."""
 
@@ -85,10 +98,25 @@ class Randomisation:
     """Point light's intensity (the twin: 0.8), placed 1.8-2.8 m up over the cell."""
     light_tint: float = 0.1
     """Each channel of each light moves by up to this fraction of its intensity (coloured light)."""
+    soles: tuple[int, int] = (0, 2)
+    """Shoe soles lying in the task areas (both ends included; at most ``MAX_SOLES``)."""
+    sole_colours: tuple[tuple[float, float, float], ...] = ((0.15, 0.12, 0.1), (0.3, 0.3, 0.32), (0.55, 0.4, 0.26))
+    """Base colours of the soles: the shoe station's dark rubber, grey and tan."""
+    sole_colour_jitter: float = 0.04
+    task_boxes: tuple[int, int] = (0, 2)
+    """The task's parts boxes on the bench (both ends included; at most ``MAX_TASK_BOXES`` of each size)."""
+    box_sizes_m: tuple[tuple[float, float, float], ...] = ((0.20, 0.15, 0.10), (0.18, 0.12, 0.07), (0.15, 0.15, 0.12),
+                                                           (0.12, 0.12, 0.08))  # fmt: skip
+    """The task boxes' sizes (length, width, height; ``learned.BOX`` is the largest of each)."""
+    box_colours: tuple[tuple[float, float, float], ...] = ((0.62, 0.46, 0.3), (0.45, 0.33, 0.22), (0.8, 0.78, 0.72))
+    """Base colours of the task boxes: cardboard, dark cardboard, plain white."""
+    box_colour_jitter: float = 0.05
     boxes: tuple[int, int] = (0, 4)
     """Clutter boxes on the bench (both ends included; at most ``MAX_BOXES``)."""
-    box_half_size_m: tuple[float, float] = (0.012, 0.05)
-    """Half side of a box along each of its axes (drawn per build of the cell)."""
+    box_half_size_m: tuple[float, float] = (0.012, 0.04)
+    """Half side of a clutter box along each of its axes (drawn per build of the cell): smaller than any task box."""
+    clutter_colour_gap: float = 0.2
+    """A clutter box's colour differs from every base colour of the task boxes by at least this in one channel."""
     worker_probability: float = 0.5
     """Chance that the worker stands at the bench, each hand reaching over it or resting."""
     robot_spread: float = 0.3
@@ -103,23 +131,31 @@ class Randomisation:
 
     def __post_init__(self) -> None:
         for name in ("apples", "ambient", "directional", "directional_elevation_deg", "point", "boxes",
-                     "box_half_size_m", "depth_noise_mm"):  # fmt: skip
+                     "box_half_size_m", "depth_noise_mm", "soles", "task_boxes"):  # fmt: skip
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"{name} must be a range (low, high) with 0 <= low <= high, got {(lo, hi)}")
         if self.apples[1] > MAX_APPLES or self.boxes[1] > MAX_BOXES:
             raise ValueError(f"at most {MAX_APPLES} apples and {MAX_BOXES} boxes, got {self.apples} and {self.boxes}")
+        if self.soles[1] > MAX_SOLES or self.task_boxes[1] > MAX_TASK_BOXES:
+            raise ValueError(f"at most {MAX_SOLES} soles and {MAX_TASK_BOXES} task boxes, got {self.soles} and {self.task_boxes}")
+        smallest = min(min(size[:2]) for size in self.box_sizes_m) if self.box_sizes_m else 0.0
+        if not smallest > 2 * self.box_half_size_m[1]:
+            raise ValueError(f"every task box must be wider than the largest clutter box ({2 * self.box_half_size_m[1]} m), "
+                             f"got box_sizes_m {self.box_sizes_m}")
         for name in ("in_buffer_probability", "in_tray_probability", "worker_probability", "robot_spread"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if not self.apple_colours:
-            raise ValueError("apple_colours must name at least one colour")
+        if not (self.apple_colours and self.sole_colours and self.box_colours):
+            raise ValueError("apple_colours, sole_colours and box_colours must each name at least one colour")
 
 
 TRAINING = Randomisation()
 HELD_OUT = replace(
     TRAINING,
     apple_colour_jitter=0.14,
+    sole_colour_jitter=0.08,
+    box_colour_jitter=0.1,
     ambient=(0.2, 0.7),
     directional=(0.15, 1.1),
     directional_elevation_deg=(20.0, 89.0),
@@ -241,16 +277,204 @@ def apple_places(layout: Layout, rng: np.random.Generator, n: int, r: Randomisat
     return chosen
 
 
-Placer = Callable[[Layout, np.random.Generator, int, Randomisation, float], list[np.ndarray]]
-PLACERS: dict[str, tuple[ObjectClass, Placer]] = {"apple": (APPLE, apple_places)}
-"""Per class name, its class and where its objects go in a scene (what ``--classes`` may name)."""
+@dataclass(frozen=True)
+class Rect:
+    """An object's footprint on the bench: a rectangle (x, y) m, turned by ``yaw_rad``."""
+
+    centre_xy_m: tuple[float, float]
+    half_m: tuple[float, float]
+    yaw_rad: float = 0.0
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray]:
+        c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+        return np.array([c, s]), np.array([-s, c])
+
+    def corners(self) -> np.ndarray:
+        ax, ay = self.axes()
+        return np.array([self.centre_xy_m + sx * self.half_m[0] * ax + sy * self.half_m[1] * ay
+                         for sx in (-1, 1) for sy in (-1, 1)])  # fmt: skip
+
+    def overlaps(self, other: Rect, gap_m: float) -> bool:
+        """Whether the two rectangles come closer than ``gap_m``: no axis of theirs separates them by that much."""
+        d = np.subtract(other.centre_xy_m, self.centre_xy_m)
+        mine, theirs = self.axes(), other.axes()
+        for n in (*mine, *theirs):
+            reach = sum(h * abs(a @ n) for h, a in zip(self.half_m, mine, strict=True)) + \
+                sum(h * abs(a @ n) for h, a in zip(other.half_m, theirs, strict=True))  # fmt: skip
+            if abs(d @ n) > reach + gap_m:
+                return False
+        return True
+
+
+@dataclass
+class Body:
+    """One object of a class that the cell holds, shown or hidden (under the floor) in each scene."""
+
+    entity: Any
+    materials: list[Any]
+    """Its render materials (their colour is drawn per scene)."""
+    size_m: tuple[float, float, float]
+    """Its length (along its own x), width and height, m."""
+    centre_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Its true centre in its own frame (a sole's mesh is not centred on its area's centroid), m."""
+
+
+@dataclass(frozen=True)
+class Placed:
+    """Where one ``Body`` goes in a scene: its entity's position (m, world) and yaw about z (rad)."""
+
+    body: int
+    position_m: np.ndarray
+    yaw_rad: float = 0.0
+
+
+OBJECT_GAP_M = 0.03
+"""Least gap between the footprints of two objects (soles, task boxes, clutter) or an object and an apple."""
+FIXTURE_GAP_M = 0.02
+"""Least gap between a sole's or a task box's footprint and the tray, the reset button or a buffer place."""
+
+
+def fixture_footprints(layout: Layout) -> list[Rect]:
+    """Where soles and task boxes do not go: the worker's tray, the reset button and the robots' buffer places."""
+    from twin.scenes.picking import WORKER_TRAY_HALF_M
+
+    tray, button = layout.worker_buffer, layout.reset_button
+    out = [Rect((tray[0], tray[1]), (WORKER_TRAY_HALF_M + 0.008,) * 2), Rect((button[0], button[1]), (0.03, 0.03))]
+    return out + [Rect((p[0], p[1]), (0.044, 0.044)) for places in layout.robot_buffers.values() for p in places]
+
+
+def free_spot(layout: Layout, rng: np.random.Generator, half_m: tuple[float, float], taken: list[Rect],
+              keep_out: list[Rect], *, in_areas: bool, full_turn: bool, tries: int = 30) -> Rect | None:
+    """A footprint of half sides ``half_m`` wholly on the bench (1 cm from its edges), its centre in a
+    task area (``in_areas``) or anywhere on the bench, at a yaw drawn over the circle (``full_turn``)
+    or half of it, clear of ``taken`` by ``OBJECT_GAP_M`` and of ``keep_out`` by ``FIXTURE_GAP_M``;
+    None when ``tries`` draws find none."""
+    (bx, by), (sx, sy) = layout.bench_centre_xy_m, layout.bench_size_m[:2]
+    for _ in range(tries):
+        if in_areas:
+            a = layout.areas[int(rng.integers(len(layout.areas)))]
+            xy = (rng.uniform(*a.x_m), rng.uniform(*a.y_m))
+        else:
+            xy = (rng.uniform(bx - sx / 2, bx + sx / 2), rng.uniform(by - sy / 2, by + sy / 2))
+        rect = Rect((float(xy[0]), float(xy[1])), half_m, float(rng.uniform(0, 2 * np.pi if full_turn else np.pi)))
+        corners = rect.corners()
+        if (np.abs(corners[:, 0] - bx) > sx / 2 - 0.01).any() or (np.abs(corners[:, 1] - by) > sy / 2 - 0.01).any():
+            continue
+        if any(rect.overlaps(t, OBJECT_GAP_M) for t in taken) or any(rect.overlaps(k, FIXTURE_GAP_M) for k in keep_out):
+            continue
+        return rect
+    return None
+
+
+def place_apples(layout: Layout, rng: np.random.Generator, r: Randomisation, bodies: list[Body], taken: list[Rect]
+                 ) -> list[Placed]:
+    """``apple_places`` for a count drawn from ``r.apples``; their footprints join ``taken``."""
+    radius = bodies[0].size_m[0] / 2
+    centres = apple_places(layout, rng, _count(rng, r.apples), r, radius)[:len(bodies)]
+    taken += [Rect((float(c[0]), float(c[1])), (radius, radius)) for c in centres]
+    return [Placed(i, c) for i, c in enumerate(centres)]
+
+
+def place_soles(layout: Layout, rng: np.random.Generator, r: Randomisation, bodies: list[Body], taken: list[Rect]
+                ) -> list[Placed]:
+    """A count drawn from ``r.soles`` of soles lying flat, their centres in the task areas (the
+    collaborative strip among them), at any yaw, clear of the other objects and the fixtures."""
+    out = []
+    for i in range(min(_count(rng, r.soles), len(bodies))):
+        length, width, thickness = bodies[i].size_m
+        rect = free_spot(layout, rng, (length / 2, width / 2), taken, fixture_footprints(layout), in_areas=True, full_turn=True)
+        if rect is None:
+            continue
+        taken.append(rect)
+        out.append(Placed(i, _entity_position(rect, bodies[i], layout.table_height_m + thickness / 2), rect.yaw_rad))
+    return out
+
+
+def place_task_boxes(layout: Layout, rng: np.random.Generator, r: Randomisation, bodies: list[Body], taken: list[Rect]
+                     ) -> list[Placed]:
+    """A count drawn from ``r.task_boxes`` of boxes, each of a size drawn from ``r.box_sizes_m``,
+    standing anywhere on the bench at any yaw, clear of the other objects and the fixtures."""
+    free = list(range(len(bodies)))
+    out = []
+    for _ in range(_count(rng, r.task_boxes)):
+        size = r.box_sizes_m[int(rng.integers(len(r.box_sizes_m)))]
+        of_size = [i for i in free if np.allclose(bodies[i].size_m, size)]
+        if not of_size:
+            continue
+        i = of_size[0]
+        rect = free_spot(layout, rng, (size[0] / 2, size[1] / 2), taken, fixture_footprints(layout), in_areas=False,
+                         full_turn=False)  # fmt: skip
+        if rect is None:
+            continue
+        free.remove(i)
+        taken.append(rect)
+        out.append(Placed(i, _entity_position(rect, bodies[i], layout.table_height_m + size[2] / 2), rect.yaw_rad))
+    return out
+
+
+def clutter_colour(rng: np.random.Generator, r: Randomisation) -> np.ndarray:
+    """A clutter box's colour (RGB, 0-1): at least ``r.clutter_colour_gap`` from every task box's base
+    colour in some channel (the last of 20 draws if none is)."""
+    boxes = np.asarray(r.box_colours)
+    for _ in range(20):
+        colour = rng.uniform(0.05, 0.95, 3)
+        if (np.abs(boxes - colour).max(axis=1) >= r.clutter_colour_gap).all():
+            break
+    return colour
+
+
+def _entity_position(rect: Rect, body: Body, centre_z_m: float) -> np.ndarray:
+    """Where a body's entity goes for its true centre to lie over ``rect``'s centre at ``centre_z_m``."""
+    ax, ay = rect.axes()
+    off = body.centre_offset_m[0] * ax + body.centre_offset_m[1] * ay
+    return np.array([rect.centre_xy_m[0] - off[0], rect.centre_xy_m[1] - off[1], centre_z_m - body.centre_offset_m[2]])
+
+
+def _yaw_quaternion(yaw_rad: float) -> list[float]:
+    """(w, x, y, z), SAPIEN's order."""
+    return [float(np.cos(yaw_rad / 2)), 0.0, 0.0, float(np.sin(yaw_rad / 2))]
+
+
+Placer = Callable[[Layout, np.random.Generator, Randomisation, list[Body], list[Rect]], list[Placed]]
+
+
+@dataclass(frozen=True)
+class ClassScene:
+    """How scenes hold a class: its objects' placer and where their colours come from."""
+
+    cls: ObjectClass
+    place: Placer
+    colours: str
+    """The ``Randomisation`` field of the base colours."""
+    jitter: str
+    """The ``Randomisation`` field of how far each channel moves from its base colour."""
+
+
+PLACERS: dict[str, ClassScene] = {
+    "apple": ClassScene(APPLE, place_apples, "apple_colours", "apple_colour_jitter"),
+    "shoe_sole": ClassScene(SHOE_SOLE, place_soles, "sole_colours", "sole_colour_jitter"),
+    "box": ClassScene(BOX, place_task_boxes, "box_colours", "box_colour_jitter"),
+}
+"""Per class name, how its objects go in a scene (what ``--classes`` may name), in the order they are placed."""
+DEFAULT_CLASSES = tuple(PLACERS)
+
+
+def sole_outline_centroid() -> tuple[float, float]:
+    """The centroid of the area of the shoe station's sole outline in its own frame, m (its mesh is
+    centred on its length, and the toe is wider than the heel)."""
+    from twin.scenes.shoe import sole_outline
+
+    x, y = sole_outline(64).T
+    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    area = cross.sum() / 2
+    return float(((x + np.roll(x, -1)) * cross).sum() / (6 * area)), float(((y + np.roll(y, -1)) * cross).sum() / (6 * area))
 
 
 class SceneRenderer:
     """One SAPIEN cell whose objects, clutter, lights and camera are drawn again for each scene of a
     split; ``render(i)`` gives scene ``i``. Needs a render device (``render_error_message``)."""
 
-    def __init__(self, split: Split, camera: CameraConfig, *, seed: int = 0, classes: tuple[str, ...] = ("apple",)):
+    def __init__(self, split: Split, camera: CameraConfig, *, seed: int = 0, classes: tuple[str, ...] = DEFAULT_CLASSES):
         reason = render_error_message()
         if reason is not None:
             raise RuntimeError(f"the perception scenes are rendered by SAPIEN, and this machine cannot render: {reason}")
@@ -258,7 +482,7 @@ class SceneRenderer:
         if unknown or not classes:
             raise ValueError(f"classes {unknown or list(classes)}: the classes scenes can hold are {', '.join(PLACERS)}")
         self.split, self.camera_config, self.seed = split, camera, seed
-        self.classes = [PLACERS[c][0] for c in classes]
+        self.classes = [PLACERS[c].cls for c in classes]
         self.layout = PICKING_V1
         self._build_index: int | None = None
 
@@ -268,7 +492,7 @@ class SceneRenderer:
 
         from twin.camera import CameraTwin
         from twin.scenes import build_scene
-        from twin.scenes.build import add_box, add_sphere
+        from twin.scenes.build import add_box
         from twin.worker import BodyModel, Participant
         from twin.worker_body import WorkerBody
 
@@ -279,14 +503,7 @@ class SceneRenderer:
         self.camera = CameraTwin(scene, self.camera_config)
         self.lights = {type(c).__name__: c for e in scene.entities for c in e.components
                        if type(c).__name__ in ("RenderDirectionalLightComponent", "RenderPointLightComponent")}  # fmt: skip
-        self.objects: list[list[tuple[Any, Any]]] = []  # per class: (entity, its render material)
-        for k, cls in enumerate(self.classes):
-            pool = []
-            for i in range(1, MAX_APPLES + 1):
-                e = add_sphere(scene, f"{cls.name}_{i}", cls.radius_m, (0.0, 0.0, _HIDDEN_Z_M), color=(1, 1, 1, 1),
-                               render=True, mass_kg=0.15)  # fmt: skip
-                pool.append((e, e.find_component_by_type(sapien.render.RenderBodyComponent).render_shapes[0].material))
-            self.objects.append(pool)
+        self.objects = [self._bodies(cls) for cls in self.classes]
         self.boxes = []
         for i in range(MAX_BOXES):
             half = tuple(_uniform(rng, r.box_half_size_m) for _ in range(3))
@@ -301,6 +518,44 @@ class SceneRenderer:
         limits = self.cell.articulation.get_qlimits()
         self.robot_limits = np.clip(limits, -np.pi, np.pi)
         self._build_index = build_index
+
+    def _bodies(self, cls: ObjectClass) -> list[Body]:
+        """The objects of ``cls`` the cell holds: ``MAX_APPLES`` spheres, ``MAX_SOLES`` sole meshes, or
+        ``MAX_TASK_BOXES`` boxes of each of the split's box sizes."""
+        import sapien
+
+        from twin.scenes.build import add_box, add_sphere
+        from twin.scenes.shoe import sole_mesh_files
+
+        scene, hidden = self.cell.scene, (0.0, 0.0, _HIDDEN_Z_M)
+
+        def materials(entity: Any) -> list[Any]:
+            shapes = entity.find_component_by_type(sapien.render.RenderBodyComponent).render_shapes
+            return [part.material for shape in shapes for part in getattr(shape, "parts", None) or [shape]]
+
+        out = []
+        if cls.shape == "sphere":
+            for i in range(1, MAX_APPLES + 1):
+                e = add_sphere(scene, f"{cls.name}_{i}", cls.radius_m, hidden, color=(1, 1, 1, 1), render=True, mass_kg=0.15)
+                out.append(Body(e, materials(e), cls.size_m))
+        elif cls.shape == "flat":
+            whole, _ = sole_mesh_files()
+            cx, cy = sole_outline_centroid()
+            for i in range(1, MAX_SOLES + 1):
+                b = scene.create_actor_builder()
+                b.add_visual_from_file(str(whole), material=sapien.render.RenderMaterial(base_color=[1, 1, 1, 1]))
+                e = b.build_static(name=f"{cls.name}_{i}")
+                e.set_pose(sapien.Pose(hidden))
+                out.append(Body(e, materials(e), cls.size_m, (cx, cy, 0.0)))
+        else:
+            sizes = self.split.randomisation.box_sizes_m
+            for k, size in enumerate(sizes):
+                for j in range(MAX_TASK_BOXES):
+                    half = tuple(v / 2 for v in size)
+                    e = add_box(scene, f"{cls.name}_{k * MAX_TASK_BOXES + j + 1}", half, sapien.Pose(hidden),
+                                color=(1, 1, 1, 1), render=True, collide=False)  # fmt: skip
+                    out.append(Body(e, materials(e), tuple(size)))
+        return out
 
     # --- drawing a scene ------------------------------------------------------------------------------
     def _worker_pose(self, rng: np.random.Generator, *, reach: bool):
@@ -370,33 +625,39 @@ class SceneRenderer:
         self._light(rng)
         self._camera(rng)
         placed: list[tuple[int, int, int, np.ndarray]] = []
-        taken: list[np.ndarray] = []
+        taken: list[Rect] = []
         for k, cls in enumerate(self.classes):
-            placer = PLACERS[cls.name][1]
-            centres = placer(lay, rng, _count(rng, r.apples), r, cls.radius_m)
-            for i, (entity, material) in enumerate(self.objects[k]):
-                if i < len(centres):
-                    entity.set_pose(sapien.Pose(centres[i]))
-                    base = np.asarray(r.apple_colours[int(rng.integers(len(r.apple_colours)))])
-                    material.set_base_color([*np.clip(base + rng.uniform(-1, 1, 3) * r.apple_colour_jitter, 0, 1), 1.0])
-                    placed.append((entity.per_scene_id, k, i + 1, centres[i]))
-                    taken.append(centres[i])
-                else:
-                    entity.set_pose(sapien.Pose([0.0, 0.0, _HIDDEN_Z_M]))
+            spec, bodies = PLACERS[cls.name], self.objects[k]
+            where = {p.body: p for p in spec.place(lay, rng, r, bodies, taken)}
+            colours, jitter = getattr(r, spec.colours), getattr(r, spec.jitter)
+            for i, body in enumerate(bodies):
+                p = where.get(i)
+                if p is None:
+                    body.entity.set_pose(sapien.Pose([0.0, 0.0, _HIDDEN_Z_M]))
+                    continue
+                body.entity.set_pose(sapien.Pose(p.position_m, _yaw_quaternion(p.yaw_rad)))
+                base = np.asarray(colours[int(rng.integers(len(colours)))])
+                colour = [*np.clip(base + rng.uniform(-1, 1, 3) * jitter, 0, 1), 1.0]
+                for material in body.materials:
+                    material.set_base_color(colour)
+                c, s_ = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+                ox, oy, oz = body.centre_offset_m
+                centre = p.position_m + np.array([c * ox - s_ * oy, s_ * ox + c * oy, oz])
+                placed.append((body.entity.per_scene_id, k, i + 1, centre))
         n_boxes = _count(rng, r.boxes)
+        (bx, by), (sx, sy) = lay.bench_centre_xy_m, lay.bench_size_m[:2]
         for i, (entity, half, material) in enumerate(self.boxes):
             pose = sapien.Pose([0.0, 0.0, _HIDDEN_Z_M])
             if i < n_boxes:
                 for _ in range(30):
-                    (bx, by), (sx, sy) = lay.bench_centre_xy_m, lay.bench_size_m[:2]
-                    xy = np.array([rng.uniform(bx - sx / 2 + 0.05, bx + sx / 2 - 0.05), rng.uniform(by - sy / 2 + 0.05, by + sy / 2 - 0.05)])
-                    if all(np.hypot(*(xy - c[:2])) > np.hypot(*half[:2]) + 0.035 for c in taken):
-                        yaw = rng.uniform(0, np.pi)
-                        pose = sapien.Pose([xy[0], xy[1], lay.table_height_m + half[2]], [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
-                        taken.append(np.array([*xy, 0.0]))
+                    rect = Rect((rng.uniform(bx - sx / 2 + 0.05, bx + sx / 2 - 0.05), rng.uniform(by - sy / 2 + 0.05, by + sy / 2 - 0.05)),
+                                (float(half[0]), float(half[1])), float(rng.uniform(0, np.pi)))  # fmt: skip
+                    if not any(rect.overlaps(t, OBJECT_GAP_M) for t in taken):
+                        pose = sapien.Pose([*rect.centre_xy_m, lay.table_height_m + half[2]], _yaw_quaternion(rect.yaw_rad))
+                        taken.append(rect)
                         break
             entity.set_pose(pose)
-            material.set_base_color([*rng.uniform(0.05, 0.95, 3), 1.0])
+            material.set_base_color([*clutter_colour(rng, r), 1.0])
         if rng.random() < r.worker_probability:
             self.worker.place(self._worker_pose(rng, reach=True).capsules)
         else:
@@ -508,7 +769,7 @@ _SCENE_ARRAYS = ("rgb", "depth_mm", "intrinsics", "camera_pose")
 
 
 def render_scenes(split: str, count: int, camera: CameraConfig, *, seed: int = 0, start: int = 0,
-                  classes: tuple[str, ...] = ("apple",), progress: Callable[[int, int], None] | None = None,
+                  classes: tuple[str, ...] = DEFAULT_CLASSES, progress: Callable[[int, int], None] | None = None,
                   meta: dict[str, Any] | None = None) -> SceneSet:
     """Scenes ``start`` .. ``start + count - 1`` of ``split`` (a key of ``SPLITS``)."""
     if split not in SPLITS:
@@ -578,7 +839,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"how many (default {DEFAULT_COUNTS}; {QUICK_COUNT} with --quick)")
     parser.add_argument("--start", type=int, default=0, metavar="I", help="the first scene's index in the split")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (with the split's own)")
-    parser.add_argument("--classes", default="apple", help=f"comma-separated object classes (known: {', '.join(PLACERS)})")
+    parser.add_argument("--classes", default=",".join(DEFAULT_CLASSES),
+                        help="comma-separated object classes (default and known: %(default)s)")
     parser.add_argument("--out", default=None, metavar="PATH",
                         help="the .npz to write (default data/perception/{split}.npz, {split}-quick.npz with --quick)")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_COUNT} scenes")

@@ -3,7 +3,8 @@ file) in; the learned detector's model folder out (``model.onnx`` and ``model.js
 and seed that made it), and the best epoch's checkpoint.
 
 Training (``train``): each epoch, every training scene gives one crop of ``crop_px`` (width, height;
-multiples of 4), centred near one of its objects in view (``object_crop_probability``) or anywhere,
+multiples of 4), centred near one of its objects in view (``object_crop_probability``; the class is
+drawn first among those in view, so that a scene's one sole or box is as likely as its many apples) or anywhere,
 mirrored left to right with even odds, its colour scaled and shifted per channel by up to
 ``colour_gain`` and ``colour_shift`` (the lights of other scenes); Adam with a cosine-decayed step.
 After each epoch the whole detector (network, decoding, 3D centroid) runs on the full validation
@@ -46,7 +47,8 @@ class TrainConfig:
     crop_px: tuple[int, int] = (128, 96)
     """Width and height of a training crop, px (multiples of 4)."""
     object_crop_probability: float = 0.8
-    """Chance that a crop is centred near an object in view (else anywhere in the frame)."""
+    """Chance that a crop is centred near an object in view (else anywhere in the frame): an object of a
+    class drawn among those in view, then one of that class."""
     colour_gain: float = 0.3
     """Each colour channel of a crop is scaled by 1 +- up to this."""
     colour_shift: float = 0.06
@@ -111,6 +113,8 @@ def crop_origins(scenes: SceneSet, cfg: TrainConfig, rng: np.random.Generator) -
         o = scenes.objects_of(i)
         o = o[scenes.object_pixels[o] >= cfg.min_pixels]
         if len(o) and rng.random() < cfg.object_crop_probability:
+            present = np.unique(scenes.object_class[o])
+            o = o[scenes.object_class[o] == present[int(rng.integers(len(present)))]]
             cu, cv = scenes.object_centre_px[o[int(rng.integers(len(o)))]]
             u = cu - cw / 2 + rng.uniform(-0.4, 0.4) * cw
             v = cv - ch / 2 + rng.uniform(-0.4, 0.4) * ch

@@ -1,14 +1,20 @@
-"""The classical detector on frames the twin renders, and its parts on hand-made data."""
+"""The classical detector on frames the twin renders (the twin's cell; held-out scenes with soles and
+boxes), and its parts on hand-made data."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from common.layout import PICKING_V1
 from proto import DetectedObject, topics
-from services.perception.classical import ClassicalConfig, ClassicalDetector, Tracker, fit_sphere
+from services.perception.classical import ClassicalConfig, ClassicalDetector, Tracker, fit_sphere, image_fill
 from services.perception.config import Config
+from tests.fixtures.perception_scenes import scenes
+from tests.unit.perception.held_out import score
+from tests.unit.perception.synthetic import DOWN, TABLE, depth_of_slabs, project
 from twin.render import render_error
+
 
 
 def test_a_sphere_is_fitted_to_the_cap_the_camera_sees():
@@ -36,6 +42,31 @@ def test_tracks_keep_their_ids_and_new_objects_get_new_ones():
     assert [o.object_id for o in b] == [1, 0, 2]
     c = t.assign([obj(0.0)], 2.0)  # long unseen: the old tracks are gone
     assert [o.object_id for o in c] == [3]
+    box = DetectedObject(object_id=-1, class_name="box", confidence=0.9, box_px=(0, 0, 1, 1), centroid_m=(0.0, 0.0, 0.77))
+    assert [o.object_id for o in t.assign([obj(0.0), box], 2.1)] == [3, 4]  # another class at the same place: its own track
+
+
+def test_a_box_and_a_sole_are_found_by_their_tops_and_clutter_is_not_a_box():
+    box, sole, clutter = ((0.12, -0.1), (0.16, 0.12, 0.08), 0.4), ((-0.14, -0.08), (0.285, 0.105, 0.012), 2.5), \
+        ((-0.2, 0.17), (0.07, 0.06, 0.06), 0.2)  # fmt: skip
+    depth = depth_of_slabs([box, sole, clutter])
+    rgb = np.full((*depth.shape, 3), (215, 205, 190), np.uint8)  # the pale bench
+    for (xy, size, _), colour in ((box, (170, 135, 100)), (sole, (40, 35, 30)), (clutter, (40, 60, 220))):
+        u, v = project((*xy, TABLE + size[2]))
+        rgb[int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4] = colour  # the middle of each top; its edges stay pale
+    found = {o.class_name: o for o in ClassicalDetector(PICKING_V1).detect(rgb, depth, DOWN) if o.confidence >= 0.5}
+    assert set(found) == {"box", "shoe_sole"}, found
+    assert np.linalg.norm(np.subtract(found["box"].centroid_m, (*box[0], TABLE + 0.04))) < 0.003
+    assert np.allclose(found["box"].size_m, box[1], atol=0.006)
+    assert np.linalg.norm(np.subtract(found["shoe_sole"].centroid_m, (*sole[0], TABLE + 0.006))) < 0.003
+
+
+def test_a_hollow_ring_fills_little_of_its_outline():
+    rows, cols = np.nonzero(np.ones((8, 10), bool))
+    assert image_fill(rows, cols) == pytest.approx(1.0)
+    ring = np.ones((12, 12), bool)
+    ring[2:-2, 2:-2] = False  # the worker's tray seen from above: its walls
+    assert image_fill(*np.nonzero(ring)) < 0.6
 
 
 def test_bad_settings_are_refused():
@@ -43,6 +74,10 @@ def test_bad_settings_are_refused():
         ClassicalConfig(radius_m=0.0)
     with pytest.raises(ValueError, match="detectors are oracle, classical"):
         Config(detector="yolo")
+    with pytest.raises(ValueError, match="box_height_m"):
+        ClassicalConfig(box_height_m=(0.14, 0.05))
+    with pytest.raises(ValueError, match="sole_max_height_m"):
+        ClassicalConfig(sole_max_height_m=0.005)
 
 
 @pytest.mark.skipif(render_error() is not None, reason=f"no renderer: {render_error()}")
@@ -76,3 +111,14 @@ def test_every_apple_the_camera_sees_is_found_within_1_cm():
     for o in found:
         u0, v0, u1, v1 = o.box_px
         assert 0 <= u0 < u1 <= rgb.width_px and 0 <= v0 < v1 <= rgb.height_px and 0 < o.confidence <= 1
+
+
+@pytest.mark.skipif(render_error() is not None, reason=f"no renderer: {render_error()}")
+def test_apples_soles_and_boxes_of_held_out_scenes_are_found_near_their_centres():
+    s = scenes("heldout", 12)
+    assert [c.name for c in s.classes] == ["apple", "shoe_sole", "box"]
+    near, tallies = score(ClassicalDetector(PICKING_V1), s)
+    assert len(near["apple"]) >= 20 and len(near["shoe_sole"]) >= 5 and len(near["box"]) >= 5, {n: len(v) for n, v in near.items()}
+    for name, hits in near.items():  # within 1 cm for apples, 1.5 cm for soles and boxes (held_out.TOLERANCE_M)
+        assert np.mean(hits) >= 0.85, (name, hits)
+        assert tallies[name].summary()["precision"] >= 0.85, (name, tallies[name].summary())

@@ -10,7 +10,7 @@ import pytest
 
 from common.cli import main as hrcell
 from proto import DetectedObject
-from services.perception.evaluate import Tally, match_scene
+from services.perception.evaluate import VISIBLE_MIN_PX, Tally, match_scene
 from twin.render import render_error
 
 
@@ -37,6 +37,13 @@ def test_detections_match_the_nearest_true_object_within_2_cm() -> None:
     # Another class at the right place matches nothing.
     other = match_scene(_found((0.0, 0.0, 0.77), cls="shoe_sole"), ["apple"], truth, classes, pixels)
     assert (other.matched, other.false, other.missed) == (0, 1, 3)
+    # A sole or a box must be in view by its class's share: a box seen by 30 px is a sliver of it.
+    names = ["apple", "shoe_sole", "box"]
+    boxes = np.array([[0.0, 0.0, 0.8], [0.3, 0.0, 0.8]])
+    seen = match_scene(_found((0.0, 0.0, 0.8), (0.3, 0.01, 0.8), cls="box"), names, boxes, np.array([2, 2]),
+                       np.array([30, VISIBLE_MIN_PX["box"]]))  # fmt: skip
+    assert (seen.matched, seen.false, seen.missed, seen.ignored) == (1, 0, 0, 1)
+    assert VISIBLE_MIN_PX["apple"] == 5 and VISIBLE_MIN_PX["shoe_sole"] > VISIBLE_MIN_PX["box"] > 5
     empty = Tally().summary()
     assert empty["precision"] is None and empty["recall"] is None and empty["centroid_error_m"]["median"] is None
 
@@ -48,11 +55,15 @@ def test_the_quick_evaluation_reports_both_detectors(tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     assert report["split"] == "heldout" and report["scenes"] == 40
     assert set(report["detectors"]) == {"classical", "learned"}
+    classes = report["objects"]["classes"]
+    assert set(classes) == {"apple", "shoe_sole", "box"} and all(c["to_find"] > 0 for c in classes.values())
+    assert sum(c["to_find"] for c in classes.values()) == report["objects"]["to_find"]
     for name, r in report["detectors"].items():
-        assert 0 <= r["precision"] <= 1 and 0 <= r["recall"] <= 1, name
-        assert set(r["centroid_error_m"]) >= {"mean", "median", "p90"}
-        assert 0 <= r["centroid_error_m"]["median"] <= r["centroid_error_m"]["p90"] <= 0.02
-        assert r["matched"] + r["missed"] == report["objects"]["to_find"]
+        for cls, c in (("all", r), *r["classes"].items()):
+            assert 0 <= c["precision"] <= 1 and 0 <= c["recall"] <= 1, (name, cls)
+            assert set(c["centroid_error_m"]) >= {"mean", "median", "p90"}
+            assert 0 <= c["centroid_error_m"]["median"] <= c["centroid_error_m"]["p90"] <= 0.02
+            assert c["matched"] + c["missed"] == (report["objects"] if cls == "all" else classes[cls])["to_find"]
     assert 0 < report["detectors"]["learned"]["network_ms"]["median"] < 100
     settings = report["settings"]
     assert settings["match_distance_m"] == 0.02 and settings["split_seed"] == 303

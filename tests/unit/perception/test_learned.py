@@ -13,12 +13,13 @@ from common.layout import PICKING_V1
 from proto import CameraInfo, Header, Pose
 from services.perception.classical import fit_sphere
 from services.perception.config import NEEDS, Config
-from services.perception.evaluate import Tally, match_scene
 from services.perception.learned import (
-    APPLE, InputNormalisation, LearnedConfig, LearnedDetector, ModelMeta, ObjectClass, Peak, decode,
+    APPLE, BOX, SHOE_SOLE, InputNormalisation, LearnedConfig, LearnedDetector, ModelMeta, ObjectClass, Peak, decode,
     height_above_bench, local_maxima, locate, network_input, objects_from_outputs,
 )
 from tests.fixtures.perception_scenes import scenes
+from tests.unit.perception.held_out import score
+from tests.unit.perception.synthetic import depth_of_slabs
 from twin.render import render_error
 
 TABLE = PICKING_V1.table_height_m
@@ -75,7 +76,7 @@ def test_the_centroid_is_the_sphere_fitted_to_the_depth_of_the_box() -> None:
     off = 2.5  # the network's box may be off by a few pixels: the connected region still is the apple
     peak = Peak(0, 0.9, (u + off, v), (u + off - r_px, v - r_px, u + off + r_px, v + r_px))
     found = locate(peak, APPLE, world, valid, height, eye, cfg)
-    assert found is not None and np.linalg.norm(found - centre) < 0.002
+    assert found is not None and np.linalg.norm(found.centre_m - centre) < 0.002 and found.size_m == APPLE.size_m
     bench = Peak(0, 0.9, (20.0, 20.0), (16.0, 16.0, 24.0, 24.0))  # nothing in the apple's height band there
     assert locate(bench, APPLE, world, valid, height, eye, cfg) is None
     heat = np.zeros((1, 30, 40), np.float32)
@@ -85,6 +86,32 @@ def test_the_centroid_is_the_sphere_fitted_to_the_depth_of_the_box() -> None:
     (obj,) = objects_from_outputs(heat, box, [APPLE], world, valid, height, eye, cfg)
     assert obj.class_name == "apple" and obj.confidence == pytest.approx(0.8) and obj.object_id == -1
     assert np.linalg.norm(np.asarray(obj.centroid_m) - centre) < 0.002
+
+
+@pytest.mark.parametrize(("cls", "size", "yaw", "xy"), [(SHOE_SOLE, SHOE_SOLE.size_m, 0.6, (-0.08, 0.05)),
+                                                         (BOX, (0.16, 0.12, 0.08), 2.0, (0.1, -0.05))])  # fmt: skip
+def test_a_sole_and_a_box_are_placed_by_their_top_faces(cls: ObjectClass, size: tuple[float, float, float], yaw: float,
+                                                        xy: tuple[float, float]) -> None:
+    depth = depth_of_slabs([(xy, size, yaw)])
+    height, world, valid = height_above_bench(depth, DOWN, TABLE)
+    eye = np.asarray(DOWN.camera_to_parent.position_m)
+    top = 1.0 - size[2]
+    u, v = 80 + 200 * xy[0] / top, 60 - 200 * xy[1] / top
+    half = 200 * np.hypot(size[0], size[1]) / 2 / top
+    cfg = LearnedConfig()
+    truth = np.array([xy[0], xy[1], TABLE + size[2] / 2])  # the middle of the slab
+    # The network's box may be a quarter off, its centre beside the object (a sole's waist, a box's
+    # corner): the region with most pixels in the box is the object then, gathered whole.
+    for centre in ((u, v), (u + half / 2, v + half / 2)):
+        peak = Peak(0, 0.9, centre, (centre[0] - half, centre[1] - half, centre[0] + half, centre[1] + half))
+        found = locate(peak, cls, world, valid, height, eye, cfg)
+        assert found is not None and np.linalg.norm(found.centre_m - truth) < 0.003, (centre, found)
+    if cls.shape == "cuboid":  # its size as measured: the points' rectangle, about a pixel (5 mm) short
+        assert np.allclose(found.size_m, size, atol=0.008), found.size_m
+    else:
+        assert found.size_m == cls.size_m
+    bench = Peak(0, 0.9, (5.0, 5.0), (1.0, 1.0, 9.0, 9.0))  # nothing above the bench there
+    assert locate(bench, cls, world, valid, height, eye, cfg) is None
 
 
 def test_a_detection_whose_pixels_fit_no_sphere_is_dropped() -> None:
@@ -118,7 +145,7 @@ def test_the_input_is_colour_height_and_reading() -> None:
 def test_model_folders_and_settings_are_checked(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="model.onnx"):
         LearnedDetector(PICKING_V1, LearnedConfig(model_dir=str(tmp_path)))
-    meta = ModelMeta(classes=[APPLE, ObjectClass("plum", "sphere", 0.025)], training={"seed": 3})
+    meta = ModelMeta(classes=[APPLE, ObjectClass.sphere("plum", 0.025), SHOE_SOLE, BOX], training={"seed": 3})
     (tmp_path / "model.json").write_text(json.dumps(meta.to_dict()))
     again = ModelMeta.load(tmp_path / "model.json")
     assert again.classes == meta.classes and again.training == {"seed": 3}
@@ -126,7 +153,11 @@ def test_model_folders_and_settings_are_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="format"):
         ModelMeta.load(tmp_path / "model.json")
     with pytest.raises(ValueError, match="shape 'sole'"):
-        ObjectClass("shoe_sole", "sole", 0.1)
+        ObjectClass("shoe_sole", "sole", (0.285, 0.105, 0.012))
+    with pytest.raises(ValueError, match="size_m"):
+        ObjectClass("box", "cuboid", (0.2, 0.15, 0.0))
+    # A model.json from before the classes had sizes names a sphere by its radius.
+    assert ObjectClass.from_dict({"name": "apple", "shape": "sphere", "radius_m": 0.02}) == APPLE
     with pytest.raises(ValueError, match="peak_threshold"):
         LearnedConfig(peak_threshold=1.5)
     with pytest.raises(ValueError, match="min_points"):
@@ -136,20 +167,14 @@ def test_model_folders_and_settings_are_checked(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(render_error() is not None, reason=f"no renderer: {render_error()}")
-def test_the_shipped_model_finds_the_apples_of_held_out_scenes_within_1_cm() -> None:
+def test_the_shipped_model_finds_the_objects_of_held_out_scenes_near_their_centres() -> None:
     s = scenes("heldout", 12)
     det = LearnedDetector(PICKING_V1)  # the shipped model
     assert "perception train" in det.meta.training["command"] and isinstance(det.meta.training["seed"], int)
-    min_confidence = Config().min_confidence
-    total, near = Tally(), []
-    for i in range(len(s)):
-        found = [o for o in det.detect(s.rgb[i], s.depth_mm[i], s.info(i)) if o.confidence >= min_confidence]
-        o = s.objects_of(i)
-        total.add(match_scene(found, ["apple"], s.object_centre_m[o], s.object_class[o], s.object_pixels[o]))
-        centres = np.array([f.centroid_m for f in found]).reshape(-1, 3)
-        for j in o[s.object_pixels[o] >= 9]:  # the apples all in view
-            near.append(len(centres) > 0 and np.linalg.norm(centres - s.object_centre_m[j], axis=1).min() < 0.01)
-    r = total.summary()
-    assert len(near) >= 20 and np.mean(near) >= 0.9, np.mean(near)
-    assert r["recall"] >= 0.85 and r["precision"] >= 0.85, r
-    assert r["centroid_error_m"]["median"] < 0.01, r
+    assert [c.name for c in det.classes] == [c.name for c in s.classes] == ["apple", "shoe_sole", "box"]
+    near, tallies = score(det, s)
+    assert len(near["apple"]) >= 20 and len(near["shoe_sole"]) >= 5 and len(near["box"]) >= 5
+    for name, hits in near.items():  # within 1 cm for apples, 1.5 cm for soles and boxes (held_out.TOLERANCE_M)
+        assert np.mean(hits) >= (0.9 if name == "apple" else 0.8), (name, hits)
+        r = tallies[name].summary()
+        assert r["recall"] >= 0.8 and r["precision"] >= 0.85 and r["centroid_error_m"]["median"] < 0.01, (name, r)

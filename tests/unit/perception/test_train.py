@@ -59,14 +59,14 @@ def test_a_short_run_reduces_the_loss_and_exports_what_it_trained(tmp_path: Path
     assert len(result["history"]) == cfg.epochs and (tmp_path / "best.pt").exists()
     # The loss on the training frames, whole: the trained network's against its initial one's.
     torch.manual_seed(0)
-    untrained = DetectorNet(1, NetConfig(stem=8, width=16))
+    untrained = DetectorNet(len(fit.classes), NetConfig(stem=8, width=16))
     frames = prepare(fit, InputNormalisation(), cfg.min_pixels)
     before = validate(untrained, fit, frames, fit.classes, LearnedConfig(), cfg, 0.5)["loss"]
     after = validate(net, fit, frames, fit.classes, LearnedConfig(), cfg, 0.5)["loss"]
     assert after < 0.8 * before, (before, after)
     folder = write_model(net, tmp_path / "model", s.classes, InputNormalisation(), {"seed": 0, "command": "test"})
     det = LearnedDetector(PICKING_V1, LearnedConfig(model_dir=str(folder)))
-    assert det.meta.training["seed"] == 0 and [c.name for c in det.classes] == ["apple"]
+    assert det.meta.training["seed"] == 0 and det.classes == s.classes and [c.name for c in s.classes] == ["apple", "shoe_sole", "box"]
     height, _, valid = height_above_bench(s.depth_mm[10], s.info(10), PICKING_V1.table_height_m)
     x = network_input(s.rgb[10], height, valid, det.meta.normalisation)
     heat, box = det.run_network(x)

@@ -71,24 +71,23 @@ def _assert_rejected(data: bytes, cls: type[Message]) -> proto.DecodeError:
     return info.value
 
 
-def _decoded_or_decode_error(data: bytes, cls: type[Message]) -> None:
-    """Arbitrary bytes either decode to a valid ``cls`` or raise DecodeError; nothing else."""
-    try:
-        msg = proto.decode(data, cls)
-    except proto.DecodeError as exc:
-        assert exc.reason
-    else:
-        assert type(msg) is cls
-        again = proto.encode(msg)  # compare bytes, not structs: a fuzzed float may be NaN
-        assert proto.encode(proto.decode(again, cls)) == again
-    try:
-        any_msg = proto.decode_any(data)
-    except proto.DecodeError as exc:
-        assert exc.reason
-    else:
-        assert proto.schema_of(any_msg) in REGISTRY
-        again = proto.encode(any_msg)
-        assert proto.encode(proto.decode_any(again)) == again
+def _decode_outcomes(data: bytes, cls: type[Message]) -> list[tuple[Message | None, proto.DecodeError | None]]:
+    """``data`` decoded as ``cls`` and by its tag: each a message or the DecodeError it raised (any other
+    exception propagates: arbitrary bytes must give one or the other, nothing else)."""
+    out: list[tuple[Message | None, proto.DecodeError | None]] = []
+    for decode in (lambda: proto.decode(data, cls), lambda: proto.decode_any(data)):
+        try:
+            out.append((decode(), None))
+        except proto.DecodeError as exc:
+            out.append((None, exc))
+    return out
+
+
+def _round_trips(msg: Message) -> bool:
+    """Encoding a decoded message and decoding it again gives the same bytes (bytes, not structs: a fuzzed
+    float may be NaN)."""
+    again = proto.encode(msg)
+    return proto.encode(proto.decode(again, type(msg))) == again
 
 
 # --------------------------------------------------------------------------------------------------
@@ -240,7 +239,9 @@ def test_trailing_bytes_raise_decode_error(cls):
 @fuzz
 @given(data=st.binary(max_size=512))
 def test_random_bytes_decode_or_raise_decode_error(cls, data):
-    _decoded_or_decode_error(data, cls)
+    (typed, typed_error), (tagged, tagged_error) = _decode_outcomes(data, cls)
+    assert typed_error.reason if typed is None else type(typed) is cls and _round_trips(typed)
+    assert tagged_error.reason if tagged is None else proto.schema_of(tagged) in REGISTRY and _round_trips(tagged)
 
 
 @every_type
@@ -250,7 +251,9 @@ def test_corrupted_bytes_decode_or_raise_decode_error(cls, edits):
     data = bytearray(proto.encode(example(cls)))
     for pos, value in edits:
         data[pos % len(data)] = value
-    _decoded_or_decode_error(bytes(data), cls)
+    (typed, typed_error), (tagged, tagged_error) = _decode_outcomes(bytes(data), cls)
+    assert typed_error.reason if typed is None else type(typed) is cls and _round_trips(typed)
+    assert tagged_error.reason if tagged is None else proto.schema_of(tagged) in REGISTRY and _round_trips(tagged)
 
 
 def _field_cases():

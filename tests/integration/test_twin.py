@@ -31,7 +31,12 @@ def test_the_twin_publishes_the_cell_and_follows_a_joint_command(cell_file, supe
     assert skeleton is not None and len(skeleton.joints) == len(proto.sensors.BODY_JOINTS)
     assert {j.name for j in skeleton.joints} == set(proto.sensors.BODY_JOINTS)
     head = skeleton.joint("head").xyz_m
-    assert 1.3 < head[2] < 2.1  # a standing adult's head, z up, metres
+    neck = skeleton.joint("neck").xyz_m
+    shoulders = [skeleton.joint(f"shoulder_{s}").xyz_m for s in ("left", "right")]
+    # A standing adult, z up, metres: the head above the neck, the neck above the shoulders, which are
+    # a shoulder width apart (not, say, a body lying down or in centimetres).
+    assert 1.3 < head[2] < 2.1 and head[2] > neck[2] > max(s[2] for s in shoulders) - 0.05
+    assert 0.25 < float(np.linalg.norm(np.subtract(shoulders[0], shoulders[1]))) < 0.55
     kp = hands.recv(timeout_s=10.0)
     assert kp is not None and len(kp.keypoints) == 21
     tick = clock.recv(timeout_s=10.0)

@@ -115,7 +115,10 @@ def test_train_command_writes_the_model_folder(tmp_path: Path, small_set) -> Non
     norms = json.loads((out / "normaliser.json").read_text())
     for hand in ("left", "right"):
         m = meta["metrics"][hand]
-        assert 1 <= m["best_epoch"] <= m["epochs_run"] and len(m["history"]) == m["epochs_run"]
+        assert len(m["history"]) == m["epochs_run"]
+        # The best epoch is the one of least validation loss (the exported weights are its).
+        losses = [row["val_loss"] for row in m["history"]]
+        assert m["best_epoch"] == m["history"][int(np.argmin(losses))]["epoch"]
         assert (out / f"training_curve_{hand}.png").stat().st_size > 0
         assert (tmp_path / "ckpt" / f"{hand}.pt").exists()
         sess = ort.InferenceSession(str(out / f"{hand}.onnx"), providers=["CPUExecutionProvider"])

@@ -256,7 +256,6 @@ def test_population_is_deterministic_distinct_and_prefix_stable():
 def test_sampled_participants_are_realistic():
     people = population(300, 7)
     for p in people:
-        assert 1.5 <= p.body_height_m <= 1.98
         assert 0.8 <= p.peak_hand_speed_m_s <= 1.6 and 0.2 <= p.reaction_time_s <= 0.4
         assert sum(p.target_policy_weights) == pytest.approx(1.0)
         for ratio, value in ((UPPER_ARM_RATIO, p.upper_arm_m), (FOREARM_RATIO, p.forearm_m)):
@@ -265,7 +264,10 @@ def test_sampled_participants_are_realistic():
     left = sum(p.preferred_hand == "left" for p in people) / len(people)
     assert 0.03 < left < 0.2
     heights = np.array([p.body_height_m for p in people])
-    assert 1.65 < heights.mean() < 1.76 and 0.06 < heights.std() < 0.12
+    # Half women (~1.63 m), half men (~1.77 m): the mixture's mean and spread; the clip at 1.50 and
+    # 1.98 m shapes only the tails.
+    assert 1.68 < heights.mean() < 1.73 and 0.08 < heights.std() < 0.11
+    assert heights.min() >= 1.5 and heights.max() <= 1.98 and np.mean((heights == 1.5) | (heights == 1.98)) < 0.03
     with pytest.raises(ValueError):
         Participant(seed=0, target_policy_weights=(0.5, 0.2, 0.2))
 

@@ -24,7 +24,7 @@ from proto import topics
 from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
-from services.task.motion import BusMotion
+from services.task.motion import BusMotion, area_below
 from services.task.strategy import Apple, Hand, occupied_areas
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
@@ -149,9 +149,10 @@ class Task(Service[Config]):
         g = self._gripper.get(arm)
         sent = self._sent_seq.get(arm)
         execution = st.state if st is not None and sent is not None and st.trajectory_seq == sent and st.trajectory_source == self.name else None
+        gripper = self.motion.gripper_position(arm)  # one forward kinematics for both
         return ArmView(execution=execution, gripper_width_m=None if g is None else g.width_m,
-                       holding=False if g is None else g.holding, arm_area=self.motion.area_under(arm, self.layout),
-                       gripper_m=self.motion.gripper_position(arm))  # fmt: skip
+                       holding=False if g is None else g.holding, arm_area=area_below(gripper, self.layout),
+                       gripper_m=gripper)  # fmt: skip
 
     # --- the loop
     def decide(self) -> None:

@@ -93,10 +93,10 @@ class BusMotion:
             self._kin = RobotKinematics.load(self._robot, self._layout)
         return np.asarray(self._kin.arm(arm).fk(q, world=True).position_m, float)
 
-    def area_under(self, arm: str, layout: Layout) -> str | None:
-        """The task area under the gripper, or None when it is not over a collaborative area."""
-        p = self.gripper_position(arm)
-        if p is None:
-            return None
-        area = layout.task_area_of(p)
-        return area if layout.area(area).contains_xy(p[0], p[1]) and layout.intent_name(area) in ("A", "B", "C") else None
+
+def area_below(p: np.ndarray | None, layout: Layout) -> str | None:
+    """The collaborative task area under a point (world frame, m), or None."""
+    if p is None:
+        return None
+    area = layout.task_area_of(p)
+    return area if layout.area(area).contains_xy(p[0], p[1]) and layout.intent_name(area) in ("A", "B", "C") else None

@@ -15,6 +15,11 @@ took it), the worker notices after its reaction time and re-targets. When told t
 are full it presses the reset button (reach, press, return), after its reaction time, again every
 ``RESET_RETRY_S`` while the flag stays up.
 
+The body follows the hands: the trunk leans and twists toward the posture where the hands are going
+(``BodyModel.trunk_goal`` of the segments' ends), through a critically damped, rate-limited follower
+(``TRUNK_*``), so that it starts with a reach and never turns faster than a person's; the elbows turn
+round their arms no faster than ``ELBOW_SWIVEL_RATE_RAD_S``.
+
 Events tell the twin what to do with the objects: ``grasped`` (attach the apple to the hand: its centre
 is ``WorkerState.held[hand][1]`` every step until ``released``), ``released`` (the apple drops into the
 worker's buffer at the event's position), ``pressed_reset``. ``reach_started``, ``target_changed`` and
@@ -42,6 +47,7 @@ from twin.worker.body import (
     BodyModel,
     Capsule,
     HandShape,
+    TrunkPose,
     grasp_offset,
     hand_rotation,
     press_offset,
@@ -57,6 +63,15 @@ PRESS_TRAVEL_M = 0.012
 """How far the fingertip pushes the button down."""
 PRESS_APPROACH_M = 0.02
 """The fingertip stops this far above the button before pressing."""
+TRUNK_OMEGA_RAD_S = 7.0
+"""How fast the trunk follows the posture the hands' goals call for (critically damped: 90 % of a change
+in 0.56 s, unless the rate limits bind)."""
+TRUNK_LEAN_RATE_RAD_S = 1.0
+"""The trunk's fastest lean (rad/s): forward flexion in reaching and picking stays under ~60 deg/s."""
+TRUNK_TWIST_RATE_RAD_S = 1.2
+"""The trunk's fastest twist about the vertical (rad/s)."""
+ELBOW_SWIVEL_RATE_RAD_S = 4.0
+"""The fastest the elbow turns round the shoulder-wrist axis (rad/s)."""
 REACH_CACHE_SIZE = 4096
 """Reachability answers kept (they are recomputed after the cache is cleared at this size)."""
 CROSS_BODY_M = 0.18
@@ -195,6 +210,10 @@ class _Hand:
             return self.hold.copy(), z, z.copy()
         return self.seg.state(t - self.seg_t0)
 
+    def goal(self) -> np.ndarray:
+        """Where the wrist is going: the end of the current segment (where it is, at rest)."""
+        return self.hold.copy() if self.seg is None else self.seg.p1.copy()
+
     def rot(self, t: float) -> np.ndarray:
         if self.seg is None:
             return self.rot_to
@@ -250,6 +269,11 @@ class Worker:
             w, r = self._rest_goal(side)
             self._hands[side] = _Hand(side, w, r, RELAXED)
         self._gaze_point = self._stand + self._forward * 0.5 + np.array([0, 0, layout.table_height_m])
+        # The trunk leans and twists toward where the hands are going (it starts with the reach, as
+        # people's does), smoothly and no faster than a person's trunk turns.
+        self._trunk = motion.CriticallyDamped(self._trunk_goal(), TRUNK_OMEGA_RAD_S,
+                                              (TRUNK_LEAN_RATE_RAD_S, TRUNK_LEAN_RATE_RAD_S, TRUNK_TWIST_RATE_RAD_S))
+        self._elbow_dirs: dict[str, np.ndarray] | None = None
         self._state = self._compose(0.0)
 
     # --- geometry -------------------------------------------------------------------------------------
@@ -664,14 +688,22 @@ class Worker:
             return np.asarray(self.layout.buffer_position, float)
         return self.held_position(side)
 
+    def _trunk_goal(self) -> np.ndarray:
+        goal = self.body.trunk_goal(self._stand, self.layout.facing, {s: self._hands[s].goal() for s in SIDES})
+        return np.array(goal)
+
     def _compose(self, dt: float) -> WorkerState:
         t = self.t
+        trunk = TrunkPose(*(float(x) for x in self._trunk.step(self._trunk_goal(), dt)))
         wrists = {s: self._hands[s].kin(t)[0] for s in SIDES}
         rots = {s: self._hands[s].rot(t) for s in SIDES}
         shapes = {s: self._hands[s].shape(t) for s in SIDES}
         k = 1.0 - np.exp(-dt / 0.12) if dt > 0 else 1.0
         self._gaze_point = self._gaze_point + (self._gaze_goal() - self._gaze_point) * k
-        pose = self.body.pose(self._stand, self.layout.facing, wrists, rots, shapes, self._gaze_point)
+        turn = ELBOW_SWIVEL_RATE_RAD_S * dt if dt > 0 else None
+        pose = self.body.pose(self._stand, self.layout.facing, wrists, rots, shapes, self._gaze_point, trunk,
+                              elbow_dirs=self._elbow_dirs, max_swivel_turn_rad=turn)
+        self._elbow_dirs = pose.elbow_dirs
         held = {}
         for s in SIDES:
             h = self._hands[s]

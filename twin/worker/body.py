@@ -10,10 +10,13 @@ wrist goal (m, world), a hand rotation (3x3, columns: toward the fingers, latera
 * ``capsules``: ``Capsule(link, a, b, radius_m)`` tuples for head, torso, upper arms, forearms, hands, so
   that the twin can place SAPIEN capsules and the safety service can compute distances.
 
-Posture: the trunk pivots at the pelvis (``spine_base``), leaning toward far wrist goals
-(``motion.trunk_lean``, small unless the target is far) and twisting a little toward the side a hand
-works on; the shoulders ride on the trunk; each arm is solved with ``motion.two_link_ik`` (elbow down and
-out by the participant's swivel angle); the legs stand still; the head turns toward the gaze point.
+Posture: the trunk pivots at the pelvis (``spine_base``), posed as a ``TrunkPose``: by default the one
+the wrist goals call for (``trunk_goal``: leaning toward far goals, ``motion.trunk_lean``, small unless
+the target is far, and twisting a little toward the side a hand works on); the worker passes its own,
+which follows where its hands are going smoothly and at a person's rate. The shoulders ride on the
+trunk; each arm is solved with ``motion.two_link_ik`` (elbow down and out by the participant's swivel
+angle, turning round the arm no faster than a given rate); the legs stand still; the head turns toward
+the gaze point.
 
 Hand geometry: knuckle positions and phalanx lengths as fractions of hand length, approximately after
 Buchholz, Armstrong & Goldstein, "Anthropometric data for describing the kinematics of the human hand",
@@ -179,6 +182,19 @@ def press_offset(side: str, hand_length_m: float) -> np.ndarray:
     return hand_keypoints_local(PRESS, side, hand_length_m)[KEYPOINT_INDEX["index_tip"]]
 
 
+class TrunkPose(NamedTuple):
+    """How the trunk is turned about the pelvis: leaning forward and to the right (rad, about the body's
+    lateral and forward axes), and twisted about the vertical (rad, + to the left)."""
+
+    lean_forward_rad: float
+    lean_right_rad: float
+    twist_rad: float
+
+    @property
+    def lean_rad(self) -> float:
+        return float(np.hypot(self.lean_forward_rad, self.lean_right_rad))
+
+
 @dataclass(frozen=True)
 class BodyPose:
     """One posture of the worker. Positions in metres, world frame."""
@@ -196,6 +212,8 @@ class BodyPose:
     """Unit vector the head faces (it turns most of the way toward the gaze point)."""
     trunk_lean_rad: float
     trunk_twist_rad: float
+    elbow_dirs: dict[str, np.ndarray]
+    """Per side, the unit direction of the elbow from its circle's centre (``motion.ArmIK.elbow_dir``)."""
 
     def joint(self, name: str) -> np.ndarray:
         return self.joints[JOINT_INDEX[name]]
@@ -234,8 +252,9 @@ class BodyModel:
         sgn = 1.0 if side == "right" else -1.0
         return np.asarray(stand, float) + UP * self.p.shoulder_height_m + r * sgn * self.p.shoulder_width_m / 2
 
-    def _trunk(self, stand, facing, wrists: dict[str, np.ndarray]) -> tuple[np.ndarray, float, float]:
-        """Trunk rotation (about the pelvis), lean and twist angles for these wrist goals."""
+    def trunk_goal(self, stand, facing, wrists: dict[str, np.ndarray]) -> TrunkPose:
+        """The trunk posture these wrist goals call for: leaning toward a far goal (``motion.trunk_lean``:
+        none within 0.75 of the arm's reach), twisting a little toward the side the hands work on."""
         f, r = self.frame(facing)
         stand = np.asarray(stand, float)
         pelvis = stand + UP * self.p.hip_height_m
@@ -257,17 +276,22 @@ class BodyModel:
             twist_sum += weight * bearing
             weight_sum += weight
         twist = float(np.clip(0.4 * twist_sum / max(weight_sum, 1.0), -0.35, 0.35))
-        ld = np.dot(lean_dir, f) * f + 0.5 * np.dot(lean_dir, r) * r
-        n = np.linalg.norm(ld)
-        ld = ld / n if n > 1e-9 else f
-        axis = motion.cross3(UP, ld)
-        rot = Rotation.from_rotvec(axis * lean) * Rotation.from_rotvec(UP * twist)
-        return rot.as_matrix(), lean, twist
+        forward, right = float(np.dot(lean_dir, f)), 0.5 * float(np.dot(lean_dir, r))
+        n = float(np.hypot(forward, right))
+        forward, right = (forward / n, right / n) if n > 1e-9 else (1.0, 0.0)
+        return TrunkPose(lean * forward, lean * right, twist)
+
+    def trunk_rotation(self, facing, trunk: TrunkPose) -> np.ndarray:
+        """The trunk's rotation about the pelvis (3x3, world) for this posture."""
+        f, r = self.frame(facing)
+        lean_vec = trunk.lean_forward_rad * motion.cross3(UP, f) + trunk.lean_right_rad * motion.cross3(UP, r)
+        rot = Rotation.from_rotvec(lean_vec) * Rotation.from_rotvec(UP * trunk.twist_rad)
+        return rot.as_matrix()
 
     def shoulders(self, stand, facing, wrists: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Both shoulder joints (m) of the body posed for these wrist goals (a side left out of
         ``wrists`` does not pull the trunk)."""
-        rot, _, _ = self._trunk(stand, facing, wrists)
+        rot = self.trunk_rotation(facing, self.trunk_goal(stand, facing, wrists))
         _, r = self.frame(facing)
         pelvis = np.asarray(stand, float) + UP * self.p.hip_height_m
         out = {}
@@ -284,12 +308,18 @@ class BodyModel:
 
     # --- the full posture ---------------------------------------------------------------------------
     def pose(self, stand, facing, wrists: dict[str, np.ndarray], hand_rotations: dict[str, np.ndarray],
-             hand_shapes: dict[str, HandShape], gaze_target=None) -> BodyPose:
-        """The posture reaching each wrist goal (both sides required)."""
+             hand_shapes: dict[str, HandShape], gaze_target=None, trunk: TrunkPose | None = None,
+             elbow_dirs: dict[str, np.ndarray] | None = None, max_swivel_turn_rad: float | None = None) -> BodyPose:
+        """The posture reaching each wrist goal (both sides required), the trunk posed as ``trunk`` (by
+        default, as the wrist goals call for: ``trunk_goal``). Given the last pose's ``elbow_dirs`` and
+        ``max_swivel_turn_rad``, each elbow turns round its arm no more than that since then
+        (``motion.two_link_ik``'s ``previous``)."""
         p, H = self.p, self.H
         stand = np.asarray(stand, float)
         f, r = self.frame(facing)
-        rot, lean, twist = self._trunk(stand, facing, wrists)
+        if trunk is None:
+            trunk = self.trunk_goal(stand, facing, wrists)
+        rot = self.trunk_rotation(facing, trunk)
         pelvis = stand + UP * p.hip_height_m
         J = np.zeros((len(BODY_JOINTS), 3))
 
@@ -319,13 +349,17 @@ class BodyModel:
         reached: dict[str, bool] = {}
         miss: dict[str, float] = {}
         elbows: dict[str, np.ndarray] = {}
+        elbow_dir: dict[str, np.ndarray] = {}
         elbow_ref = -UP - 0.6 * (rot @ f)
         for side in SIDES:
             sgn = 1.0 if side == "right" else -1.0
             shoulder = torso(sgn * p.shoulder_width_m / 2, 0.0, Lt)
             # The elbow hangs down and, when the arm points down, back (it never flips forward).
             ik = motion.two_link_ik(shoulder, wrists[side], p.upper_arm_m, p.forearm_m,
-                                    swivel_rad=p.elbow_swivel_rad, outward=rot @ (r * sgn), down=elbow_ref)
+                                    swivel_rad=p.elbow_swivel_rad, outward=rot @ (r * sgn), down=elbow_ref,
+                                    previous=None if elbow_dirs is None else elbow_dirs.get(side),
+                                    max_turn_rad=max_swivel_turn_rad)
+            elbow_dir[side] = ik.elbow_dir
             kp = hand_keypoints(ik.wrist, hand_rotations[side], hand_shapes[side], side, p.hand_m)
             hands[side] = kp
             reached[side] = ik.reached
@@ -366,4 +400,5 @@ class BodyModel:
             caps.append(Capsule(f"hand_{side}", kp[0] + (hand_end - kp[0]) * 0.25, hand_end, rad["hand"]))
         return BodyPose(joints=J, hands=hands, capsules=caps, reached=reached, reach_error_m=miss,
                         gaze_direction=gaze_dir,
-                        trunk_lean_rad=float(lean), trunk_twist_rad=float(twist))
+                        trunk_lean_rad=trunk.lean_rad, trunk_twist_rad=float(trunk.twist_rad),
+                        elbow_dirs=elbow_dir)

@@ -15,6 +15,7 @@ segment lengths (m). Produces:
 * ``replan(p, v, a, goal, ...)`` and ``stop(p, v, a, ...)``: quintics from a moving state.
 * ``two_link_ik(shoulder, wrist, upper, fore, ...)``: analytic shoulder-elbow-wrist IK with a swivel angle.
 * ``trunk_lean(...)``, ``look_rotation(...)``, ``slerp(...)``: posture helpers used by ``body``.
+* ``CriticallyDamped``: a smooth, rate-limited follower (the worker's trunk follows its hands' goals).
 """
 
 from __future__ import annotations
@@ -168,11 +169,13 @@ def stop(p, v, a, duration_s: float) -> Quintic:
 
 @dataclass(frozen=True)
 class ArmIK:
-    """The result of ``two_link_ik``: elbow and wrist (m, world), and whether the target was reached."""
+    """The result of ``two_link_ik``: elbow and wrist (m, world), whether the target was reached, and the
+    unit direction from the elbow circle's centre to the elbow (to pass back as ``previous``)."""
 
     elbow: np.ndarray
     wrist: np.ndarray
     reached: bool
+    elbow_dir: np.ndarray
 
 
 def _unit(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -181,23 +184,28 @@ def _unit(x: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def two_link_ik(shoulder, wrist_target, upper_m: float, fore_m: float, *, swivel_rad: float,
-                outward, down=(0.0, 0.0, -1.0)) -> ArmIK:
+                outward, down=(0.0, 0.0, -1.0), previous=None, max_turn_rad: float | None = None) -> ArmIK:
     """Analytic IK of a 2-link arm (shoulder ball joint, elbow hinge).
 
     The wrist goes to ``wrist_target`` when it is within reach, else to the nearest point of the reachable
     shell along the shoulder-target line (``reached`` False). The elbow lies on the circle of solutions
-    around the shoulder-wrist axis n; swivel 0 puts it in the plane of n and ``down`` (the reference
-    direction the elbow hangs toward: straight down, or down and back), a positive swivel turns it
-    toward ``outward`` (the body's lateral side for this arm:
-    right for the right arm, left for the left arm). Segment lengths are exact: |elbow - shoulder| =
-    ``upper_m`` and |wrist - elbow| = ``fore_m``.
+    around the shoulder-wrist axis n, on the side of the reference direction
+    ``cos(swivel) down + sin(swivel) outward`` (``down``: the direction the elbow hangs toward, straight
+    down or down and back; ``outward``: the body's lateral side for this arm, right for the right arm):
+    the point of the circle nearest that direction. The elbow moves continuously with the wrist, shoulder
+    and reference (there is no side to flip), except where the arm points along the reference itself,
+    where the nearest point turns fast round the circle: given the ``previous`` ``elbow_dir`` and
+    ``max_turn_rad``, the elbow turns round the arm's axis no more than that toward it (a real elbow's
+    swivel is as fast as the shoulder's rotation, not instantaneous). Segment lengths are exact:
+    |elbow - shoulder| = ``upper_m`` and |wrist - elbow| = ``fore_m``.
     """
     s, w_t = _vec(shoulder), _vec(wrist_target)
-    out, down = _vec(outward), _vec(down)
+    out = _unit(_vec(outward), np.array([1.0, 0.0, 0.0]))
+    down = _unit(_vec(down), np.array([0.0, 0.0, -1.0]))
     l1, l2 = float(upper_m), float(fore_m)
     r = w_t - s
     d_raw = float(np.linalg.norm(r))
-    n = _unit(r, _unit(down, np.array([0.0, 0.0, -1.0])))
+    n = _unit(r, down)
     d_min, d_max = abs(l1 - l2) + 1e-6, l1 + l2 - 1e-7
     d = min(max(d_raw, d_min), d_max)
     reached = d_min <= d_raw <= d_max or abs(d - d_raw) < 1e-6
@@ -205,13 +213,55 @@ def two_link_ik(shoulder, wrist_target, upper_m: float, fore_m: float, *, swivel
     # Elbow circle: centre along n at distance a from the shoulder, radius rho.
     a = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     rho = float(np.sqrt(max(l1 * l1 - a * a, 0.0)))
-    u = down - np.dot(down, n) * n
-    u = _unit(u, _unit(out - np.dot(out, n) * n, _unit(cross3(n, [1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))))
-    side = cross3(n, u)
-    if np.dot(side, out) < 0:
-        side = -side
-    elbow = s + a * n + rho * (np.cos(swivel_rad) * u + np.sin(swivel_rad) * side)
-    return ArmIK(elbow=elbow, wrist=wrist, reached=bool(reached))
+    ref = np.cos(swivel_rad) * down + np.sin(swivel_rad) * out
+    u = _unit(ref - np.dot(ref, n) * n, _unit(out - np.dot(out, n) * n, _unit(cross3(n, [1.0, 0.0, 0.0]),
+                                                                               np.array([0.0, 1.0, 0.0]))))
+    if previous is not None and max_turn_rad is not None:
+        prev = _vec(previous)
+        prev = prev - np.dot(prev, n) * n
+        pn = float(np.linalg.norm(prev))
+        if pn > 1e-6:
+            prev = prev / pn
+            angle = float(np.arctan2(np.dot(cross3(prev, u), n), np.dot(prev, u)))
+            if abs(angle) > max_turn_rad:
+                turn = float(np.copysign(max_turn_rad, angle))
+                u = np.cos(turn) * prev + np.sin(turn) * cross3(n, prev)
+    elbow = s + a * n + rho * u
+    return ArmIK(elbow=elbow, wrist=wrist, reached=bool(reached), elbow_dir=u)
+
+
+class CriticallyDamped:
+    """A critically damped second-order follower of a target (a vector), with a speed limit.
+
+    ``x'' = w^2 (target - x) - 2 w x'``, stepped exactly for a target held over each step (stable at any
+    dt), then the speed is clamped to ``max_rate``: a step change of the target is followed smoothly,
+    with no jump in position or velocity, reaching 90 % of the change after 3.9 / w seconds (later where
+    the speed limit binds). Used for the worker's trunk, which follows the posture its hands call for.
+    """
+
+    def __init__(self, x0, omega_rad_s: float, max_rate):
+        if not omega_rad_s > 0:
+            raise ValueError(f"omega_rad_s must be positive, got {omega_rad_s}")
+        self.x = np.array(x0, float).ravel()
+        self.v = np.zeros_like(self.x)
+        self.omega = float(omega_rad_s)
+        self.max_rate = np.broadcast_to(np.asarray(max_rate, float), self.x.shape).copy()
+
+    def step(self, target, dt: float) -> np.ndarray:
+        """Advance by ``dt`` seconds toward ``target``; returns the new position."""
+        if not dt > 0:
+            return self.x.copy()
+        w = self.omega
+        e0 = self.x - np.asarray(target, float)
+        b = self.v + w * e0
+        decay = np.exp(-w * dt)
+        x_new = np.asarray(target, float) + (e0 + b * dt) * decay
+        v_new = (self.v - w * b * dt) * decay
+        limit = self.max_rate
+        v_new = np.clip(v_new, -limit, limit)
+        self.x = self.x + np.clip(x_new - self.x, -limit * dt, limit * dt)
+        self.v = v_new
+        return self.x.copy()
 
 
 def smoothstep(x: float) -> float:
@@ -242,13 +292,20 @@ def head_rotation(facing, gaze_dir, *, yaw_share: float = 1.0, pitch_share: floa
                   max_yaw_rad: float = 1.0, max_pitch_rad: float = 0.7) -> np.ndarray:
     """The head's rotation (columns right, forward, up) turned from the body's ``facing`` toward
     ``gaze_dir`` by ``yaw_share`` of the yaw and ``pitch_share`` of the pitch (the eyes turn the rest),
-    clamped to a comfortable range of the neck."""
+    clamped to a comfortable range of the neck. The head's direction changes continuously with
+    ``gaze_dir``: a point behind (something under the chin while the trunk leans over it) turns the head
+    as little as its mirror image in front would, none straight behind; a point nearly straight below or
+    above turns it less the steeper it lies (the yaw of a vertical direction is undefined)."""
     f = _unit(_vec(facing) * np.array([1.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
     g = _unit(_vec(gaze_dir), f)
     yaw_body = np.arctan2(f[1], f[0])
     yaw = np.arctan2(g[1], g[0]) - yaw_body
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
-    pitch = np.arctan2(g[2], np.hypot(g[0], g[1]))
+    if abs(yaw) > np.pi / 2:
+        yaw = float(np.copysign(np.pi - abs(yaw), yaw))
+    horizontal = float(np.hypot(g[0], g[1]))
+    yaw *= smoothstep(horizontal / 0.3)
+    pitch = np.arctan2(g[2], horizontal)
     yaw = float(np.clip(yaw * yaw_share, -max_yaw_rad, max_yaw_rad))
     pitch = float(np.clip(pitch * pitch_share, -max_pitch_rad, max_pitch_rad))
     a = yaw_body + yaw

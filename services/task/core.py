@@ -14,8 +14,9 @@ done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for 
 
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
 SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area
-then re-targets, HOME interrupts and goes home until a target is free. SLOW and STOP are the safety
-service's: the arm service slows and pauses the motion and then resumes the same trajectory.
+then re-targets, HOME interrupts and goes home (all the way, by default) until a target is free. SLOW
+and STOP are the safety service's: the arm service slows and pauses the motion and then resumes the
+same trajectory.
 """
 
 from __future__ import annotations
@@ -93,6 +94,11 @@ class CycleConfig:
     """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
+    home_before_retarget: bool = True
+    """An arm sent HOME because its target's area became occupied goes all the way home before it takes
+    another target (no turning back mid-way). Under the intent strategy the predicted areas move every
+    second or so; an arm that turned back to each newly free apple went to and fro beside the worker,
+    where the separation monitor stops it and where contacts happen."""
 
 
 @dataclass
@@ -140,6 +146,8 @@ class ArmCycle:
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
     _target_seen_s: float = 0.0
+    _homing_away: bool = False
+    """On the way home after a HOME correction (``CycleConfig.home_before_retarget``)."""
     avoid_m: tuple[np.ndarray, ...] = ()
 
     # --- state for the status message
@@ -269,8 +277,9 @@ class ArmCycle:
         alternative = self._choose(apples, occupied, taken)
         flag = corrective_flag(self.layout, self.arm, target=self.target, target_phase_open=open_phase,
                                arm_in_area=view.arm_area, occupied=occupied, alternative=alternative)  # fmt: skip
-        if flag is Flag.GO and self.phase == Phase.HOME and self.target is None and alternative is not None:
-            flag = Flag.SWITCH  # homing while a target became free: take it
+        if (flag is Flag.GO and self.phase == Phase.HOME and self.target is None and alternative is not None
+                and not self._homing_away):
+            flag = Flag.SWITCH  # homing (after a pick) while a target became free: take it
         self.flag = flag
         if flag is Flag.SWITCH:
             self._start_pick(apples, occupied, taken, motion, actions)
@@ -281,10 +290,12 @@ class ArmCycle:
         elif flag is Flag.HOME:
             if self._send(motion.home(self.arm), Phase.HOME, actions):
                 self.target = None
+                self._homing_away = self.config.home_before_retarget
 
     def _arrived(self, now_s: float, view: ArmView, actions: list[Action]) -> None:
         """The trajectory of the current phase has finished."""
         c = self.config
+        self._homing_away = False
         if self.phase == Phase.APPROACH and self.target is not None and not self._after_avoid:
             self._pending_line = c.grasp_height_m - c.approach_height_m
             self.phase = Phase.DESCEND

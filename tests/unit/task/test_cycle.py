@@ -134,6 +134,26 @@ def test_an_occupied_target_area_switches_or_avoids_or_sends_the_arm_home():
     assert run.c.flag is Flag.HOME and run.c.phase == Phase.HOME and run.c.target is None
 
 
+def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():
+    run = Run(ArmCycle("left", L))
+    run.tick()
+    run.tick(occupied={"A", "BL"}, finish=False)
+    assert run.c.flag is Flag.HOME and run.m.calls[-1][0] == "home"
+    n = len(run.m.calls)
+    for _ in range(3):  # the areas are free again while the arm is on its way: it does not turn back
+        run.tick(finish=False)
+    assert len(run.m.calls) == n and run.c.phase == Phase.HOME and run.c.target is None
+    run.tick(finish=True)  # home
+    run.tick()
+    assert run.c.phase == Phase.APPROACH and run.c.target.object_id == 1 and run.m.calls[-1][0] == "to_point"
+    # Without the rule (and after a pick, with it) a target that becomes free is taken on the way home.
+    run = Run(ArmCycle("left", L, config=CycleConfig(home_before_retarget=False)))
+    run.tick()
+    run.tick(occupied={"A", "BL"}, finish=False)
+    run.tick(finish=False)
+    assert run.c.flag is Flag.SWITCH and run.c.target.object_id == 1
+
+
 def test_a_target_the_planner_cannot_reach_is_given_up_after_a_few_tries():
     run = Run(ArmCycle("left", L))
     run.m.fail_to_point = True

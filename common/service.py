@@ -30,6 +30,8 @@ log = logging.getLogger("hrcell.service")
 
 RECORDING_ID_ENV = "HRCELL_RECORDING_ID"
 RUN_DIR_ENV = "HRCELL_RUN_DIR"
+SUPERVISOR_PID_ENV = "HRCELL_SUPERVISOR_PID"
+"""The pid of the supervisor that started this service; the service stops when it is no longer its parent."""
 APPLICATION_ID = "hrcell"
 
 
@@ -93,6 +95,31 @@ class Service(Generic[C]):
         return self.bus.subscribe(
             key_expr, port.stream.type, qos=port.stream.qos, callback=callback, history=port.stream.latched
         )
+
+
+def _watch_supervisor(stop: threading.Event, period_s: float = 0.5) -> threading.Thread | None:
+    """When a supervisor started this process (``SUPERVISOR_PID_ENV``), stop the service once that
+    supervisor is gone (this process is re-parented): a supervisor killed outright (SIGKILL, a crash)
+    cannot stop its services itself, and they would otherwise run on, still on the bus."""
+    value = os.environ.get(SUPERVISOR_PID_ENV)
+    if not value:
+        return None
+    try:
+        parent = int(value)
+    except ValueError:
+        log.warning("%s=%r is not a pid: not watching the supervisor", SUPERVISOR_PID_ENV, value)
+        return None
+
+    def watch() -> None:
+        while not stop.wait(period_s):
+            if os.getppid() != parent:
+                log.warning("the supervisor (pid %d) is gone: stopping", parent)
+                stop.set()
+                return
+
+    thread = threading.Thread(target=watch, name="supervisor-watch", daemon=True)
+    thread.start()
+    return thread
 
 
 class _Heartbeat(threading.Thread):
@@ -228,6 +255,7 @@ def run_service(service_cls: type[Service], argv: list[str] | None = None, *, mo
             return 1
         service = service_cls(name=name, cell=cell, module=module, bus=bus, config=config, inputs=inputs)
         service.stop = stop.event
+        _watch_supervisor(stop.event)
         heartbeat = _Heartbeat(service, args.heartbeat_s)
         token = None
         code = 0

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from common.bus import Bus, BusOptions
 from common.deploy import LOCAL, Deployment, ServiceSpec, reachable
-from common.service import RECORDING_ID_ENV, RUN_DIR_ENV
+from common.service import RECORDING_ID_ENV, RUN_DIR_ENV, SUPERVISOR_PID_ENV
 from common.signals import StopSignal
 from proto import Clock, Health, topics
 
@@ -133,6 +133,7 @@ class Supervisor:
         env = dict(os.environ)
         env[RUN_DIR_ENV] = str(self.run_dir.resolve())
         env[RECORDING_ID_ENV] = self.recording_id
+        env[SUPERVISOR_PID_ENV] = str(os.getpid())
         env["PYTHONUNBUFFERED"] = "1"
         with open(proc.log_path, "ab") as out:
             proc.popen = subprocess.Popen(

@@ -386,14 +386,18 @@ def test_hrcell_up_refuses_bad_flags(cell_file):
     assert not cf.run_dir.exists()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_to_hrcell_up_stops_everything_cleanly(cell_file, spawn, cell_bus, wait_until, leftover_pids, tmp_path, sig):
+def up_with_ticker_and_recorder(cell_file, spawn, cell_bus, wait_until):
+    """``hrcell up`` of a ticker and a recorder, once both are active: the process and the services' pids."""
     cf = cell_file([ticker(), recorder()])
     p = spawn([HRCELL, "up", cf.path], name="up")
-    bus = cell_bus(cf.cell, cf.endpoint)
-    health = HealthWatch(bus, cf.cell)
+    health = HealthWatch(cell_bus(cf.cell, cf.endpoint), cf.cell)
     assert wait_until(lambda: health.pids("ticker") and health.pids("recorder"), 30.0, 0.1), p.out() + p.err()
-    pids = health.pids("ticker") + health.pids("recorder")
+    return p, health.pids("ticker") + health.pids("recorder")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_hrcell_up_stops_everything_cleanly(cell_file, spawn, cell_bus, wait_until, leftover_pids, tmp_path, sig):
+    p, pids = up_with_ticker_and_recorder(cell_file, spawn, cell_bus, wait_until)
     assert len(pids) == 2 and all(pid_exists(pid) for pid in pids)
     assert sorted(leftover_pids(f"{tmp_path}/")) == sorted([p.pid, *pids])
 
@@ -410,3 +414,13 @@ def test_a_signal_to_hrcell_up_stops_everything_cleanly(cell_file, spawn, cell_b
     assert summary["ok"] is True
     assert all(s["exit_codes"] == [0] for s in summary["services"].values())
     assert (run_dir / "recording.rrd").stat().st_size > 0
+
+
+def test_services_stop_when_their_supervisor_is_killed_outright(cell_file, spawn, cell_bus, wait_until, leftover_pids,
+                                                                 tmp_path):  # fmt: skip
+    p, pids = up_with_ticker_and_recorder(cell_file, spawn, cell_bus, wait_until)
+    p.kill()  # SIGKILL: the supervisor cannot stop them
+    p.wait(10)
+    assert wait_until(lambda: not any(pid_exists(pid) and status(pid) != "Z" for pid in pids), 15.0, 0.2), (
+        f"services outlived their killed supervisor: {[pid for pid in pids if pid_exists(pid)]}")
+    assert leftover_pids(f"{tmp_path}/") == []

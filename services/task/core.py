@@ -14,7 +14,7 @@ done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for 
 
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
 SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area
-then re-targets, HOME interrupts and goes home (all the way, by default) until a target is free. SLOW
+then re-targets, HOME interrupts and goes home (all the way, if so configured) until a target is free. SLOW
 and STOP are the safety service's: the arm service slows and pauses the motion and then resumes the
 same trajectory.
 """
@@ -94,11 +94,14 @@ class CycleConfig:
     """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
-    home_before_retarget: bool = True
+    home_before_retarget: bool = False
     """An arm sent HOME because its target's area became occupied goes all the way home before it takes
     another target (no turning back mid-way). Under the intent strategy the predicted areas move every
     second or so; an arm that turned back to each newly free apple went to and fro beside the worker,
-    where the separation monitor stops it and where contacts happen."""
+    where the separation monitor stops it and where contacts happen. Off by default: with it on, the
+    default cell's arms went home at nearly every HOME and picked no apple in 60 s beside the worker
+    (tests/integration/test_cell_picks.py, twice), and the partial experiment's robot got 0.1-0.2 apples
+    a run under tracking and intent."""
 
 
 @dataclass

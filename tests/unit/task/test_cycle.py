@@ -135,7 +135,7 @@ def test_an_occupied_target_area_switches_or_avoids_or_sends_the_arm_home():
 
 
 def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():
-    run = Run(ArmCycle("left", L))
+    run = Run(ArmCycle("left", L, config=CycleConfig(home_before_retarget=True)))
     run.tick()
     run.tick(occupied={"A", "BL"}, finish=False)
     assert run.c.flag is Flag.HOME and run.m.calls[-1][0] == "home"
@@ -146,8 +146,9 @@ def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():
     run.tick(finish=True)  # home
     run.tick()
     assert run.c.phase == Phase.APPROACH and run.c.target.object_id == 1 and run.m.calls[-1][0] == "to_point"
-    # Without the rule (and after a pick, with it) a target that becomes free is taken on the way home.
-    run = Run(ArmCycle("left", L, config=CycleConfig(home_before_retarget=False)))
+    # Without the rule (the default; and after a pick, with it) a target that becomes free is taken on
+    # the way home.
+    run = Run(ArmCycle("left", L))
     run.tick()
     run.tick(occupied={"A", "BL"}, finish=False)
     run.tick(finish=False)

@@ -217,17 +217,25 @@ def two_link_ik(shoulder, wrist_target, upper_m: float, fore_m: float, *, swivel
     u = _unit(ref - np.dot(ref, n) * n, _unit(out - np.dot(out, n) * n, _unit(cross3(n, [1.0, 0.0, 0.0]),
                                                                                np.array([0.0, 1.0, 0.0]))))
     if previous is not None and max_turn_rad is not None:
-        prev = _vec(previous)
-        prev = prev - np.dot(prev, n) * n
-        pn = float(np.linalg.norm(prev))
-        if pn > 1e-6:
-            prev = prev / pn
-            angle = float(np.arctan2(np.dot(cross3(prev, u), n), np.dot(prev, u)))
-            if abs(angle) > max_turn_rad:
-                turn = float(np.copysign(max_turn_rad, angle))
-                u = np.cos(turn) * prev + np.sin(turn) * cross3(n, prev)
+        u = _turn_toward(_vec(previous), u, n, max_turn_rad)
     elbow = s + a * n + rho * u
     return ArmIK(elbow=elbow, wrist=wrist, reached=bool(reached), elbow_dir=u)
+
+
+def _turn_toward(previous: np.ndarray, u: np.ndarray, n: np.ndarray, max_turn_rad: float) -> np.ndarray:
+    """``u`` (a unit vector perpendicular to the unit axis ``n``), unless it lies more than
+    ``max_turn_rad`` round ``n`` from ``previous`` (projected on that plane): then ``previous`` turned
+    that far toward it. A ``previous`` along ``n`` gives no direction, and ``u`` is kept."""
+    prev = previous - np.dot(previous, n) * n
+    norm = float(np.linalg.norm(prev))
+    if norm <= 1e-6:
+        return u
+    prev = prev / norm
+    angle = float(np.arctan2(np.dot(cross3(prev, u), n), np.dot(prev, u)))
+    if abs(angle) <= max_turn_rad:
+        return u
+    turn = float(np.copysign(max_turn_rad, angle))
+    return np.cos(turn) * prev + np.sin(turn) * cross3(n, prev)
 
 
 class CriticallyDamped:
@@ -252,10 +260,11 @@ class CriticallyDamped:
         if not dt > 0:
             return self.x.copy()
         w = self.omega
-        e0 = self.x - np.asarray(target, float)
+        target = np.asarray(target, float)
+        e0 = self.x - target
         b = self.v + w * e0
         decay = np.exp(-w * dt)
-        x_new = np.asarray(target, float) + (e0 + b * dt) * decay
+        x_new = target + (e0 + b * dt) * decay
         v_new = (self.v - w * b * dt) * decay
         limit = self.max_rate
         v_new = np.clip(v_new, -limit, limit)

@@ -263,6 +263,8 @@ class TwinCore:
         self.worker_state = state
         self.worker_body.move(state.capsules)
         for event in state.events:
+            log.debug("worker at %.2f s: %s, %s hand, apple %s%s", event.t_s, event.kind, event.hand, event.object_id,
+                      f" ({event.detail})" if event.detail else "")  # fmt: skip
             if event.kind == "grasped" and event.object_id is not None:
                 oid = int(event.object_id)
                 self.held[event.hand] = oid

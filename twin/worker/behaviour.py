@@ -13,7 +13,8 @@ reaches hesitate (stop part-way, pause, continue) and some change their mind (re
 the current position and velocity, to another apple). If an apple it reaches for disappears (the robot
 took it), the worker notices after its reaction time and re-targets. When told that the robot's buffers
 are full it presses the reset button (reach, press, return), after its reaction time, again every
-``RESET_RETRY_S`` while the flag stays up.
+``RESET_RETRY_S`` while the flag stays up. With nothing it may pick for ``WAIT_WITHDRAW_S`` (the robot is
+over the apples left, or there are none) it lowers its hands off the bench until it has.
 
 The body follows the hands: the trunk leans and twists toward the posture where the hands are going
 (``BodyModel.trunk_goal`` of the segments' ends), through a critically damped, rate-limited follower
@@ -76,6 +77,11 @@ REACH_CACHE_SIZE = 4096
 """Reachability answers kept (they are recomputed after the cache is cleared at this size)."""
 CROSS_BODY_M = 0.18
 """A one-handed worker still uses the other hand for apples this far across the body midline (m)."""
+WAIT_WITHDRAW_S = 1.0
+"""A worker with nothing it may pick for this long (the apples left lie where the robot works, or there
+are none) takes its hands off the bench, in front of the hips, until it has (s). Hands left hovering over
+the bench beside a working arm hold that arm at the separation monitor's stop for minutes (measured: runs
+of the experiment cut off at 300 s with the worker waiting for the arm and the arm for the worker)."""
 
 ACTIONS: tuple[str, ...] = (
     "idle", "reach", "hesitate", "grasp", "carry", "release", "return", "press_reach", "press",
@@ -259,6 +265,8 @@ class Worker:
         self.t = 0.0
         self._next_pick_t = participant.reaction_time_s
         self._second_pick_t: float | None = None
+        self._waiting_since: float | None = None
+        """When the worker last found nothing it may pick with both hands free (None: since it has)."""
         self._full_since: float | None = None
         self._last_press_t: float | None = None
         self._active: str | None = None
@@ -307,6 +315,14 @@ class Worker:
         r = hand_rotation(self._forward + self._right * (0.25 if side == "right" else -0.25), 0.35)
         palm = np.array([0.22 * self.participant.hand_m, 0.0, 0.0])
         return self._rest_palm(side) - r @ palm, r
+
+    def _waiting_goal(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        """Hands off the bench while waiting: in front of the hips, short of the bench's edge."""
+        sgn = 1.0 if side == "right" else -1.0
+        palm = self._stand + self._forward * 0.10 + self._right * sgn * 0.15
+        palm[2] = self._stand[2] + 0.55 * self.participant.body_height_m
+        r = hand_rotation(self._forward + self._right * sgn * 0.25, 0.6)
+        return palm - r @ np.array([0.22 * self.participant.hand_m, 0.0, 0.0]), r
 
     def _grasp_goal(self, side: str, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = hand_rotation(centre - self._yaw_ref(side), 0.35)
@@ -383,12 +399,13 @@ class Worker:
         else:
             self._emit("target_changed", side, apple_id, centre, detail=f"from {changed_from}")
 
-    def _start_return(self, side: str) -> None:
+    def _start_return(self, side: str, *, waiting: bool = False) -> None:
+        """Back to rest, or (``waiting``) off the bench."""
         h, t = self._hands[side], self.t
         pos, vel, acc = h.kin(t)
-        goal, rot = self._rest_goal(side)
-        seg = motion.replan(pos, vel, acc, goal, self._speed(0.8), self.participant.min_reach_duration_s,
-                            arc_height_m=0.02)
+        goal, rot = self._waiting_goal(side) if waiting else self._rest_goal(side)
+        seg = motion.replan(pos, vel, acc, goal, self._speed(0.5 if waiting else 0.8),
+                            self.participant.min_reach_duration_s, arc_height_m=0.02)  # fmt: skip
         h.move(t, seg, rot)
         h.set_shape(t, RELAXED, seg.duration_s)
         h.action, h.target_id, h.target_pos = "return", None, None
@@ -629,13 +646,17 @@ class Worker:
             return
         free = [s for s in SIDES if self._hands[s].free]
         busy = [s for s in SIDES if not self._hands[s].free]
+        if not busy and not apples:
+            self._wait()
         if not free or not apples:
             return
         if not busy:
             both = bool(self.rng.random() < p.both_hands_prob)
             choice = self._choose(apples, free, both)
             if choice is None:
+                self._wait()
                 return
+            self._waiting_since = None
             side, apple = choice
             self._start_reach(side, apple, apples[apple])
             other = "left" if side == "right" else "right"
@@ -654,6 +675,16 @@ class Worker:
                 here = self.held_position(side)
                 apple = min(ids, key=lambda i: float(np.linalg.norm(apples[i] - here)))
                 self._start_reach(side, apple, apples[apple])
+
+    def _wait(self) -> None:
+        """Nothing to pick with both hands free: after ``WAIT_WITHDRAW_S``, the hands at rest leave the bench."""
+        if self._waiting_since is None:
+            self._waiting_since = self.t
+        elif self.t - self._waiting_since >= WAIT_WITHDRAW_S:
+            for side in SIDES:
+                h = self._hands[side]
+                if h.action == "idle" and float(np.linalg.norm(h.hold - self._waiting_goal(side)[0])) > 0.01:
+                    self._start_return(side, waiting=True)
 
     # --- stepping -----------------------------------------------------------------------------------
     def step(self, dt: float) -> WorkerState:

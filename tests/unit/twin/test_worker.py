@@ -416,6 +416,44 @@ def test_the_worker_leaves_alone_an_apple_the_robot_is_over():
     assert 0.10 <= Participant.sample(5).robot_clearance_m <= 0.20
 
 
+def test_a_worker_waiting_for_the_robot_takes_its_hands_off_the_bench():
+    # The only apple lies under the gripper: the worker waits, its hands at rest over the bench at first,
+    # then off the bench in front of its hips (hands hovering beside a working arm hold it at the
+    # separation monitor's stop); the robot gone, it reaches from there and picks the apple.
+    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
+    apple = apple_grid()["apple_2"]
+    robot = np.array([[apple[0] + 0.05, apple[1], TABLE_M + 0.15]])
+    view = layout(apples={"apple_2": apple}, robot_points=lambda: robot)
+    worker = Worker(p, view, seed=0)
+    rest = {s: worker.state.joint(f"wrist_{s}").copy() for s in SIDES}
+    states = []
+    while worker.t < 1.0:
+        states.append(worker.step(DT))
+    for s in SIDES:  # it waits at rest first
+        assert np.linalg.norm(states[-1].joint(f"wrist_{s}") - rest[s]) < 0.01
+    while worker.t < 4.0:
+        states.append(worker.step(DT))
+    assert not [e for st in states for e in st.events]
+    gripper = robot[0]
+    for s in SIDES:
+        w = states[-1].joint(f"wrist_{s}")
+        assert w[2] < rest[s][2] - 0.05 and w[1] < rest[s][1] - 0.02  # lower, and nearer the body
+        assert w[1] < STAND[1] + 0.12  # short of the bench
+        assert np.linalg.norm(w - gripper) > np.linalg.norm(rest[s] - gripper) + 0.05
+        assert states[-1].reached[s]
+    view.robot_points = None
+    while worker.t < 7.0 and not any(e.kind == "grasped" for e in states[-1].events):
+        states.append(worker.step(DT))
+    assert [e.object_id for st in states for e in st.events if e.kind == "grasped"] == ["apple_2"]
+    wrists = np.array([[st.joint(f"wrist_{s}") for s in SIDES] for st in states])
+    assert np.linalg.norm(np.diff(wrists, axis=0), axis=2).max() < 0.06  # no jumps at 30 Hz
+    # With no apple left at all it waits off the bench likewise.
+    worker = Worker(p, layout(apples={}), seed=0)
+    while worker.t < 4.0:
+        st = worker.step(DT)
+    assert all(st.joint(f"wrist_{s}")[2] < rest[s][2] - 0.05 for s in SIDES)
+
+
 def test_unreachable_apples_are_left_alone():
     p = Participant(seed=0)
     apples = {"far": (0.0, 0.8, TABLE_M + 0.04)}

@@ -77,6 +77,11 @@ REACH_CACHE_SIZE = 4096
 """Reachability answers kept (they are recomputed after the cache is cleared at this size)."""
 CROSS_BODY_M = 0.18
 """A one-handed worker still uses the other hand for apples this far across the body midline (m)."""
+HEAD_CLEARANCE_M = 0.30
+"""Nor does it start a reach that would lean its head within this of a robot link's origin (3D, anywhere
+from where the head is to where the reach's lean takes it), m: bending over the bench for a far apple,
+a tall worker's head comes up against the upper forearm of a Baxter arm working over the strip
+(measured: most worker-robot contacts of participant 0's runs were head against forearm)."""
 WAIT_WITHDRAW_S = 1.0
 """A worker with nothing it may pick for this long (the apples left lie where the robot works, or there
 are none) takes its hands off the bench, in front of the hips, until it has (s). Hands left hovering over
@@ -589,14 +594,16 @@ class Worker:
 
     def _clear_of_robot(self, apple: np.ndarray, hands: list[str], robot: np.ndarray) -> bool:
         """No robot point within the clearance (horizontally) of the apple or of the line to it from the
-        nearer of the hands that could take it."""
-        clearance = self.participant.robot_clearance_m
-        start = min((self.held_position(s) for s in hands), key=lambda q: float(np.linalg.norm(q - apple)))
-        a, b = start[:2], np.asarray(apple, float)[:2]
-        ab = b - a
-        s = np.clip((robot[:, :2] - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        gap = np.linalg.norm(robot[:, :2] - (a + s[:, None] * ab), axis=1)
-        return bool(gap.min() >= clearance)
+        nearer of the hands that could take it, nor within ``HEAD_CLEARANCE_M`` of the head's way there."""
+        apple = np.asarray(apple, float)
+        side = min(hands, key=lambda s: float(np.linalg.norm(self.held_position(s) - apple)))
+        if _segment_gap(robot[:, :2], self.held_position(side)[:2], apple[:2]) < self.participant.robot_clearance_m:
+            return False
+        goals = {s: self._hands[s].goal() for s in SIDES}
+        goals[side] = self._grasp_goal(side, apple)[0]
+        lean = self.body.trunk_goal(self._stand, self.layout.facing, goals)
+        head_then = self.body.head_centre(self._stand, self.layout.facing, lean)
+        return _segment_gap(robot, self._state.joint("head"), head_then) >= HEAD_CLEARANCE_M
 
     def _press_hand(self) -> str | None:
         """The hand to press the reset button with now, or None to wait: the hand nearer the button that
@@ -761,3 +768,11 @@ class Worker:
             reached=pose.reached,
             reach_error_m=pose.reach_error_m,
         )
+
+
+def _segment_gap(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The least distance from any of ``points`` ((M, k)) to the segment from ``a`` to ``b`` (k values)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ab = b - a
+    s = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(points - (a + s[:, None] * ab), axis=1).min())

@@ -288,6 +288,14 @@ class BodyModel:
         rot = Rotation.from_rotvec(lean_vec) * Rotation.from_rotvec(UP * trunk.twist_rad)
         return rot.as_matrix()
 
+    def head_centre(self, stand, facing, trunk: TrunkPose) -> np.ndarray:
+        """The head's centre for this trunk posture, looking straight ahead (m): where a lean takes it."""
+        f, _ = self.frame(facing)
+        pelvis = np.asarray(stand, float) + UP * self.p.hip_height_m
+        rot = self.trunk_rotation(facing, trunk)
+        neck = pelvis + rot @ (f * 0.005 * self.H + UP * (NECK_HEIGHT_RATIO * self.H - self.p.hip_height_m))
+        return neck + rot @ (f * 0.02 * self.H + UP * (HEAD_CENTRE_RATIO - NECK_HEIGHT_RATIO) * self.H)
+
     def shoulders(self, stand, facing, wrists: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Both shoulder joints (m) of the body posed for these wrist goals (a side left out of
         ``wrists`` does not pull the trunk)."""

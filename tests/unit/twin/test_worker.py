@@ -416,6 +416,44 @@ def test_the_worker_leaves_alone_an_apple_the_robot_is_over():
     assert 0.10 <= Participant.sample(5).robot_clearance_m <= 0.20
 
 
+def test_the_worker_does_not_lean_its_head_into_the_robot():
+    # A tall worker bends far over the bench for the far apple: with a robot link where its head would
+    # go (though well clear of the apple and of the hand's way to it), it takes the near apple instead,
+    # and the far one once the robot has gone.
+    p = Participant(seed=3, body_height_m=1.85, preferred_hand="right", hesitation_prob=0.0, change_of_mind_prob=0.0,
+                    both_hands_prob=0.0, target_policy_weights=(0.0, 0.0, 1.0))  # fmt: skip
+    far, near = (0.08, -0.10, TABLE_M + 0.04), (0.30, -0.32, TABLE_M + 0.04)
+    probe = Worker(p, layout(apples={}), seed=0)
+    head_now = probe.state.joint("head")
+    body = BodyModel(p)
+    lean = body.trunk_goal(STAND, (0.0, 1.0, 0.0), {"right": probe._grasp_goal("right", np.array(far))[0],
+                                                    "left": probe.state.joint("wrist_left")})  # fmt: skip
+    head_then = body.head_centre(STAND, (0.0, 1.0, 0.0), lean)
+    assert head_then[1] > head_now[1] + 0.3 and head_then[2] < head_now[2] - 0.1  # it leans far forward
+    link = 0.5 * (head_now + head_then) + np.array([-0.26, 0.0, 0.05])  # beside the head's way there
+    hand_start = probe.held_position("right")[:2]
+    ab = np.array(far[:2]) - hand_start
+    u = np.clip(np.dot(link[:2] - hand_start, ab) / np.dot(ab, ab), 0.0, 1.0)
+    assert np.linalg.norm(link[:2] - (hand_start + u * ab)) > p.robot_clearance_m + 0.03  # clear of the hand's way
+    view = layout(apples={"far": far, "near": near}, robot_points=lambda: link[None])
+    worker = Worker(p, view, seed=0)
+    reached = []
+    while worker.t < 2.5:
+        reached += [e.object_id for e in worker.step(DT).events if e.kind == "reach_started"]
+    assert reached == ["near"]  # the sweep policy would take the far (left-most) one first
+    view.apples.pop("near")
+    view.robot_points = None
+    while worker.t < 6.0:
+        reached += [e.object_id for e in worker.step(DT).events if e.kind == "reach_started"]
+    assert reached[:2] == ["near", "far"]
+    # Without the link the same worker goes for the far apple first.
+    worker = Worker(p, layout(apples={"far": far, "near": near}), seed=0)
+    first = []
+    while worker.t < 2.5 and not first:
+        first = [e.object_id for e in worker.step(DT).events if e.kind == "reach_started"]
+    assert first == ["far"]
+
+
 def test_a_worker_waiting_for_the_robot_takes_its_hands_off_the_bench():
     # The only apple lies under the gripper: the worker waits, its hands at rest over the bench at first,
     # then off the bench in front of its hips (hands hovering beside a working arm hold it at the

@@ -27,7 +27,7 @@ from typing import Any
 from common.signals import StopSignal
 from services.experiment.kpi import RunResult
 from services.experiment.report import box_plots, markdown, summarise
-from services.experiment.runner import STRATEGIES, SessionError, Settings, run_session
+from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, run_session
 from services.perception.config import DETECTORS
 
 QUICK = {"participants": (0,), "runs": 1, "max_run_s": 90.0}
@@ -61,6 +61,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--perception", choices=DETECTORS, default="oracle",
                    help="the perception's detector: ground truth with noise (default), or the classical one or the learned "
                         "network on the rendered camera")
+    p.add_argument("--safety", choices=SAFETY, default=Settings.safety,
+                   help="monitor: the cell's separation monitor and virtual force act (default); contact: neither, "
+                        "only the protective stop at a contact, as on HIP's YuMi")
     p.add_argument("--max-run-s", type=float, default=None, help="cut a run off after this much simulated time (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fresh", action="store_true", help="discard the folder's earlier results")
@@ -72,7 +75,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def settings_from(args: argparse.Namespace) -> Settings:
     quick = QUICK if args.quick else {}
-    kw: dict[str, Any] = {"deploy": args.deploy, "perception": args.perception, "seed": args.seed,
+    kw: dict[str, Any] = {"deploy": args.deploy, "perception": args.perception, "seed": args.seed, "safety": args.safety,
                           "strategies": tuple(s.strip() for s in args.strategies.split(",") if s.strip())}  # fmt: skip
     for name, value in (("participants", args.participants), ("runs", args.runs), ("max_run_s", args.max_run_s)):
         if value is not None:
@@ -91,6 +94,7 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
         stored.write_text(json.dumps(settings.identity(), indent=1) + "\n")
         return []
     before = json.loads(stored.read_text())
+    before.setdefault("safety", "monitor")  # experiments from before the choice ran the monitor
     if before != settings.identity():
         diff = sorted(k for k in set(before) | set(settings.identity()) if before.get(k) != settings.identity().get(k))
         raise SystemExit(f"hrcell experiment: {folder} holds an experiment with other settings ({', '.join(diff)}); "
@@ -173,12 +177,14 @@ def cmd_picking(args: argparse.Namespace) -> int:
                         if first > 1 and not _mine(results, strategy, participant)[-1].finished:
                             print(f"  run {first - 1} was cut off: a new session goes on from run {first}", flush=True)
                         got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
-                        if not got:
+                        if not got and not stop.is_set():  # (stopped while its cell came up: interrupted)
                             raise SessionError("the session ended without a run", folder / "cells")
                 except SessionError as exc:
                     failures.append(f"participant {participant}, {strategy}: {exc}")
                     print(f"  failed: {exc}", file=sys.stderr, flush=True)
                     continue
+                if stop.is_set():
+                    raise KeyboardInterrupt
                 print(f"  session took {time.monotonic() - t0:.0f} s", flush=True)
             if stop.is_set():
                 raise KeyboardInterrupt

@@ -59,7 +59,8 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             "collisions_mean": float(np.mean([r.collisions for r in runs])) if runs else None,
             "cycle_time_median_s": float(np.median(cycle)) if runs else None,
         }
-    out = {"strategies": strategies, "perception": settings["perception"], "settings": settings}
+    out = {"strategies": strategies, "perception": settings["perception"], "safety": settings.get("safety", "monitor"),
+           "settings": settings}
     intent = by.get("intent", [])
     for other in ("tracking", "detection"):
         theirs = by.get(other, [])
@@ -97,7 +98,7 @@ def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
         fig, ax = plt.subplots(figsize=(5, 4))
         ax.boxplot([summary["strategies"][n][key] for n in names], tick_labels=names)
         ax.set_ylabel(label)
-        ax.set_title(f"{label}, {summary['perception']} perception")
+        ax.set_title(f"{label}, {summary['perception']} perception, safety {summary.get('safety', 'monitor')}")
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
         path = out_dir / file
@@ -115,13 +116,20 @@ def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:.0f}%"
 
 
+SAFETY_TEXT = {
+    "monitor": "the separation monitor and virtual force slow and stop the arms near the worker",
+    "contact": "no separation monitor or virtual force: an arm stops only at a contact, as HIP's YuMi did",
+}
+
+
 def markdown(summary: dict, plots: dict[str, str]) -> str:
     s = summary["settings"]
     lines = [
         "# Collaborative picking experiment", "",
         f"{len(s['participants'])} simulated participants (twin participants {s['participants'][0]}-{s['participants'][-1]}, "
         f"never seen by the intent model) x {s['runs']} runs x {len(s['strategies'])} strategies, 10 apples a run, in "
-        f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; runs cut off at "
+        f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
+        f"**{summary.get('safety', 'monitor')}** ({SAFETY_TEXT[summary.get('safety', 'monitor')]}); runs cut off at "
         f"{s['max_run_s']:.0f} s of simulated time.", "",
         "| strategy | runs | finished | collisions (total) | collisions / run (mean) | safety stops / run | "
         "robot apples / run | cycle time median (s) |",

@@ -39,6 +39,11 @@ from services.perception.config import DETECTORS, NEEDS
 log = logging.getLogger("hrcell.experiment")
 
 STRATEGIES = ("detection", "tracking", "intent")
+SAFETY = ("monitor", "contact")
+"""``monitor``: the cell's safety service as ``hrcell up`` runs it (separation monitoring and the virtual
+force slow and stop the arms near the worker). ``contact``: neither acts (``safety.separation.enabled``,
+``safety.force.enabled`` off), as on HIP's YuMi, which had nothing but its protective stop at a contact;
+the fail-safe stops on stale inputs stay, and a contact still costs the arm its protective stop."""
 LOCKSTEP_SERVICES = ("intent", "safety", "arm", "task")
 LEFT_OUT = ("recorder",)
 
@@ -57,6 +62,8 @@ class Settings:
     max_run_s: float = 300.0
     """A run still going after this much simulated time is cut off (unfinished), s."""
     perception: str = "oracle"
+    safety: str = "monitor"
+    """One of ``SAFETY``."""
     seed: int = 0
     """The scene seed of participant p's session is ``seed * 1000 + p``: the same for every strategy."""
     lockstep_period_s: float = 0.05
@@ -73,6 +80,8 @@ class Settings:
             raise ValueError(f"runs must be 1 or more, not {self.runs}")
         if self.max_run_s <= 0:
             raise ValueError(f"max_run_s must be above 0, not {self.max_run_s}")
+        if self.safety not in SAFETY:
+            raise ValueError(f"safety must be {' or '.join(SAFETY)}, not {self.safety!r}")
         if self.perception not in DETECTORS:
             raise ValueError(f"perception must be {', '.join(DETECTORS[:-1])} or {DETECTORS[-1]}, not {self.perception!r}")
 
@@ -92,7 +101,7 @@ class Settings:
             f"twin.render={'true' if 'rgb' in NEEDS[self.perception] else 'false'}",
             f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant, first_run)}",
             f"task.strategy={strategy}", f"perception.detector={self.perception}",
-        ]  # fmt: skip
+        ] + (["safety.separation.enabled=false", "safety.force.enabled=false"] if self.safety == "contact" else [])  # fmt: skip
 
 
 class SessionError(RuntimeError):

@@ -140,6 +140,10 @@ class ForceConfig:
     region and count once in F_co (0: every body counts)."""
     warning_max_scale: float = 0.6
     """Speed scale at the WARNING threshold, falling linearly to 0 at ``danger_force_n``."""
+    enabled: bool = True
+    """False: the force criterion does not act (level SAFE, F_co still reported). An experimental
+    condition (``hrcell experiment picking --safety contact``), never a cell's: HIP's YuMi had nothing but
+    its protective stop at contact."""
 
     def __post_init__(self) -> None:
         if not (self.force_e_n > 0 and self.k_a_m > 0 and self.k_c > 0):
@@ -184,6 +188,9 @@ class SeparationConfig:
     """Z_r, m: the robot's position uncertainty; Baxter's 5 mm repeatability (HRC-IMC §2.1.1)."""
     slowdown_distance_m: float = 0.3
     """Beyond S_p the speed scale rises linearly from 0 to 1 over this distance (SLOW); further is GO."""
+    enabled: bool = True
+    """False: no separation monitoring (S_p still reported); an experimental condition, as
+    ``ForceConfig.enabled``. The fail-safe stops on stale or missing inputs act whatever these say."""
     directional_speeds: bool = True
     """True (the standard's definition: "directed speed ... in the direction of" the other): v_h and v_r
     are the components of the velocities along the line between the closest points, toward each other;

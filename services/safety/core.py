@@ -16,7 +16,8 @@ Per arm, from the worker's capsules (``services.safety.human``) and the arm's ca
   speed, the speed of the robot's point closest to it, and the age of the skeleton; the link with the
   least margin d - S_p decides;
 * speed scale = min(force scale, separation scale); flag STOP when DANGER or inside S_p, SLOW when
-  WARNING or the scale is below 1, else GO.
+  WARNING or the scale is below 1, else GO. Either criterion can be switched off (``enabled``) for an
+  experiment that compares with a robot that had neither; the fail-safe below stays.
 
 Fail-safe: no skeleton, a skeleton older than ``skeleton_deadline_s``, no joint state or one older than
 ``joint_state_deadline_s`` for the arm, (when wired) no hand intent or one older than
@@ -279,7 +280,8 @@ class SafetyCore:
         s_p = protective_distance(human_speed, robot_speed, sep, age_s).total_m
         margin = d_link - s_p
         critical = int(np.argmin(margin))
-        separation_scale = float(separation_speed_scale(margin[critical], sep))
+        separation_scale = float(separation_speed_scale(margin[critical], sep)) if sep.enabled else 1.0
+        inside = sep.enabled and bool(margin[critical] <= 0)
 
         # Force: per rigid body of the arm, its distance to the worker and the direction pushing it away.
         col_min = dist.min(axis=0)
@@ -292,14 +294,17 @@ class SafetyCore:
         tracker = self.levels[arm]
         ends = np.concatenate([robot.va_m_s, robot.vb_m_s]).reshape(-1, 3)
         moving = bool(len(ends)) and float(np.linalg.norm(ends, axis=1).max()) > cfg.force.still_speed_m_s
-        level = tracker.update(f_co, now_s, moving) if update_level else SafetyLevel.DANGER
+        if not update_level:
+            level = SafetyLevel.DANGER
+        else:
+            level = tracker.update(f_co, now_s, moving) if cfg.force.enabled else SafetyLevel.SAFE
         force_scale = force_speed_scale(level, f_co, cfg.force)
 
         j0, c0 = np.unravel_index(int(np.argmin(dist)), dist.shape)
         d_min = float(dist[j0, c0])
         scale = min(separation_scale, force_scale)
         reasons = []
-        if margin[critical] <= 0:
+        if inside:
             reasons.append(f"{human.limbs[critical]} {d_link[critical]:.3f} m from {links[col[critical]]}, "
                            f"inside the protective distance {s_p[critical]:.3f} m")  # fmt: skip
         elif separation_scale < 1:
@@ -308,7 +313,7 @@ class SafetyCore:
         if level is not SafetyLevel.SAFE:
             held = f" for {tracker.duration_s:.2f} s" if tracker.duration_s > 0 else ""
             reasons.append(f"{level.value}: superposed force {f_co:.1f} N{held}")
-        if level is SafetyLevel.DANGER or margin[critical] <= 0:
+        if level is SafetyLevel.DANGER or inside:
             flag, scale = Flag.STOP, 0.0
         elif level is SafetyLevel.WARNING or scale < 1:
             flag = Flag.SLOW

@@ -120,4 +120,5 @@ def test_sigterm_stops_the_session_s_cell_and_keeps_what_is_done(tmp_path: Path)
         proc.kill()
     assert proc.returncode == 130, out + err
     assert "interrupted" in err and "run again to resume" in err
+    assert "failed" not in err  # stopped while its first run had not ended: nothing failed
     assert (cell / "run.json").exists() and _processes_of(cell) == []

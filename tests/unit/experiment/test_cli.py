@@ -22,3 +22,10 @@ def test_every_detector_of_the_perception_service_is_offered(detector: str) -> N
 
 def test_the_default_detector_is_the_oracle() -> None:
     assert settings_from(parse()).perception == "oracle"
+
+
+def test_the_safety_condition_is_chosen_on_the_command_line_and_the_monitor_is_the_default() -> None:
+    assert settings_from(parse()).safety == "monitor"
+    assert settings_from(parse("--safety", "contact")).safety == "contact"
+    with pytest.raises(SystemExit):
+        parse("--safety", "none")

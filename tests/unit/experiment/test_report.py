@@ -52,6 +52,9 @@ def test_the_markdown_report_and_the_box_plots(tmp_path):
     text = markdown(s, plots)
     assert "| intent | 4 | 4 | 1 | 0.25 |" in text
     assert "| tracking | 88% | 0.030 |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text
+    assert "safety: **monitor**" in text  # the settings above predate the choice: they ran the monitor
+    contact = markdown(summarise(RESULTS, {**SETTINGS, "safety": "contact"}, wall_s=600.0), plots)
+    assert "safety: **contact** (no separation monitor" in contact
 
 
 def test_reductions_compare_means_per_run_when_strategies_have_unequal_runs():

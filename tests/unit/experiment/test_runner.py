@@ -22,3 +22,14 @@ def test_the_learned_detector_s_session_wires_the_camera_into_perception() -> No
 def test_an_unknown_detector_is_refused_with_the_choices() -> None:
     with pytest.raises(ValueError, match="perception must be oracle, classical or learned, not 'psychic'"):
         Settings(perception="psychic")
+
+
+def test_the_contact_condition_switches_off_the_separation_monitor_and_the_virtual_force() -> None:
+    # As on HIP's YuMi; the cell's own safety (the default) is left as the deploy file has it.
+    monitor = {s.name: s for s in deployment_for(Settings(), "intent", 0).services}["safety"].config
+    contact = {s.name: s for s in deployment_for(Settings(safety="contact"), "intent", 0).services}["safety"].config
+    assert monitor.get("separation", {}).get("enabled", True) is True and monitor.get("force", {}).get("enabled", True) is True
+    assert contact["separation"]["enabled"] is False and contact["force"]["enabled"] is False
+    assert Settings(safety="contact").identity()["safety"] == "contact"
+    with pytest.raises(ValueError, match="safety must be monitor or contact, not 'off'"):
+        Settings(safety="off")

@@ -135,6 +135,36 @@ def test_slow_then_stop_as_a_hand_reaches_for_the_left_gripper(robot, grippers):
     assert v["left"].closest_human_link in ("hand_left", "thumb_left") and v["left"].level is SafetyLevel.DANGER
 
 
+def test_either_criterion_can_be_switched_off_but_not_the_fail_safe(robot, grippers):
+    # The hand of the test above, 2 cm short of the gripper, moving: with the separation monitor alone,
+    # or the force criterion alone, the arm still stops; with neither (the experiment's robot that, like
+    # HIP's YuMi, had only its protective stop at contact) it keeps going, the figures still reported;
+    # a stale skeleton stops it all the same.
+    def near_verdict(cfg: Config):
+        core = SafetyCore(cfg, robot)
+        body = standing_joints((0.4, -1.4))
+        tip = grippers["left"] + np.array([0.0, -0.3, 0.0])
+        t = still(core, reaching(body, tip))
+        for k in range(1, 15):  # 0.6 m/s toward the gripper, to 2 cm short of it
+            t += DT
+            feed(core, reaching(body, tip + np.array([0.0, 0.02 * k, 0.0])), t)
+        return core, t, verdicts(core, t)["left"]
+
+    no_force = dataclasses.replace(Config().force, enabled=False)
+    no_separation = dataclasses.replace(Config().separation, enabled=False)
+    _, _, v = near_verdict(Config(force=no_force))
+    assert v.flag is Flag.STOP and "inside the protective distance" in v.reason and v.level is SafetyLevel.SAFE
+    _, _, v = near_verdict(Config(separation=no_separation))
+    assert v.flag is Flag.STOP and v.level is SafetyLevel.DANGER and "protective" not in v.reason
+    core, t, v = near_verdict(Config(force=no_force, separation=no_separation))
+    assert v.flag is Flag.GO and v.speed_scale == 1.0 and v.level is SafetyLevel.SAFE and v.reason == ""
+    assert v.min_distance_m < 0.1 and v.superposed_force_n > 100 and v.protective_distance_m > v.min_distance_m
+    for side in ARMS:
+        core.on_joint_state(joint_state(side), t + 0.5)
+    stale = verdicts(core, t + 0.5)["left"]
+    assert stale.flag is Flag.STOP and "skeleton stale" in stale.reason
+
+
 def test_stop_inside_the_protective_distance_of_a_body_walking_in(robot):
     """Every joint moves at 0.6 m/s toward the robot: S_p = 0.6 (T_r + T_s) + Z_d + Z_r = 0.235 m (robot
     at rest, the skeleton judged at its own time) for every link, and STOP comes exactly inside it. Speeds

@@ -98,7 +98,7 @@ def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
         fig, ax = plt.subplots(figsize=(5, 4))
         ax.boxplot([summary["strategies"][n][key] for n in names], tick_labels=names)
         ax.set_ylabel(label)
-        ax.set_title(f"{label}, {summary['perception']} perception, safety {summary.get('safety', 'monitor')}")
+        ax.set_title(f"{label}, {summary['perception']} perception, safety {summary['safety']}")
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
         path = out_dir / file
@@ -129,7 +129,7 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         f"{len(s['participants'])} simulated participants (twin participants {s['participants'][0]}-{s['participants'][-1]}, "
         f"never seen by the intent model) x {s['runs']} runs x {len(s['strategies'])} strategies, 10 apples a run, in "
         f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
-        f"**{summary.get('safety', 'monitor')}** ({SAFETY_TEXT[summary.get('safety', 'monitor')]}); runs cut off at "
+        f"**{summary['safety']}** ({SAFETY_TEXT[summary['safety']]}); runs cut off at "
         f"{s['max_run_s']:.0f} s of simulated time.", "",
         "| strategy | runs | finished | collisions (total) | collisions / run (mean) | safety stops / run | "
         "robot apples / run | cycle time median (s) |",

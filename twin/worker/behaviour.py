@@ -596,8 +596,9 @@ class Worker:
         """No robot point within the clearance (horizontally) of the apple or of the line to it from the
         nearer of the hands that could take it, nor within ``HEAD_CLEARANCE_M`` of the head's way there."""
         apple = np.asarray(apple, float)
-        side = min(hands, key=lambda s: float(np.linalg.norm(self.held_position(s) - apple)))
-        if _segment_gap(robot[:, :2], self.held_position(side)[:2], apple[:2]) < self.participant.robot_clearance_m:
+        start = {s: self.held_position(s) for s in hands}
+        side = min(hands, key=lambda s: float(np.linalg.norm(start[s] - apple)))
+        if _segment_gap(robot[:, :2], start[side][:2], apple[:2]) < self.participant.robot_clearance_m:
             return False
         goals = {s: self._hands[s].goal() for s in SIDES}
         goals[side] = self._grasp_goal(side, apple)[0]

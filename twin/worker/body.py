@@ -288,12 +288,15 @@ class BodyModel:
         rot = Rotation.from_rotvec(lean_vec) * Rotation.from_rotvec(UP * trunk.twist_rad)
         return rot.as_matrix()
 
+    def _neck(self, pelvis: np.ndarray, rot: np.ndarray, forward: np.ndarray) -> np.ndarray:
+        """The neck joint on the trunk rotated by ``rot`` about the pelvis, m."""
+        return pelvis + rot @ (forward * 0.005 * self.H + UP * (NECK_HEIGHT_RATIO * self.H - self.p.hip_height_m))
+
     def head_centre(self, stand, facing, trunk: TrunkPose) -> np.ndarray:
         """The head's centre for this trunk posture, looking straight ahead (m): where a lean takes it."""
         f, _ = self.frame(facing)
-        pelvis = np.asarray(stand, float) + UP * self.p.hip_height_m
         rot = self.trunk_rotation(facing, trunk)
-        neck = pelvis + rot @ (f * 0.005 * self.H + UP * (NECK_HEIGHT_RATIO * self.H - self.p.hip_height_m))
+        neck = self._neck(np.asarray(stand, float) + UP * self.p.hip_height_m, rot, f)
         return neck + rot @ (f * 0.02 * self.H + UP * (HEAD_CENTRE_RATIO - NECK_HEIGHT_RATIO) * self.H)
 
     def shoulders(self, stand, facing, wrists: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -338,7 +341,7 @@ class BodyModel:
         J[JOINT_INDEX["spine_base"]] = pelvis
         J[JOINT_INDEX["spine_mid"]] = torso(0.0, -0.01 * H, 0.48 * Lt)
         J[JOINT_INDEX["spine_shoulder"]] = torso(0.0, 0.0, Lt + 0.012 * H)
-        neck = torso(0.0, 0.005 * H, NECK_HEIGHT_RATIO * H - p.hip_height_m)
+        neck = self._neck(pelvis, rot, f)
         J[JOINT_INDEX["neck"]] = neck
         # Legs: hips on the pelvis, knees and ankles under them, feet forward.
         hip_half = 0.05 * H

@@ -95,6 +95,10 @@ class PlanRequest(Message, tag="hrc/planning/v1/PlanRequest"):
     moves the end effector from the start by ``line_offset_m`` (world axes; the base's with frame
     ``base``) in a straight line, its orientation held. ``planner`` empty and ``time_budget_s`` 0 take the planner service's defaults; ``speed_scale``
     (0, 1] scales the joint speed limits (and the acceleration limits by its square).
+    ``obstacle_clearance_m`` is kept from ``obstacles`` beyond the planner's margin (a person: the margin
+    of a bench is too close) along the way; a goal may lie within it (the margin still holds there),
+    and near the start and the goal, as the margin is, it is relaxed to no contact, so that an arm
+    already that close can move away and one sent next to a person can get there.
     """
 
     header: Header
@@ -111,6 +115,7 @@ class PlanRequest(Message, tag="hrc/planning/v1/PlanRequest"):
     time_budget_s: float = 0.0
     speed_scale: float = 1.0
     obstacles: list[Shape] = []
+    obstacle_clearance_m: float = 0.0
     other_arm_rad: list[float] = []
     other_arm_path_rad: list[list[float]] = []
 

@@ -57,13 +57,15 @@ class Obstacle:
     """A fixed body of the cell in the world frame.
 
     ``kind`` and ``size_m`` follow ``proto.ShapeKind``: box half extents (x, y, z); sphere (radius, 0, 0);
-    capsule along the pose's x axis (radius, half length, 0).
+    capsule along the pose's x axis (radius, half length, 0). ``clearance_m`` is kept from it beyond the
+    scene's margin (a person is kept farther from than the bench), and relaxed with the margin.
     """
 
     name: str
     kind: proto.ShapeKind
     size_m: tuple[float, float, float]
     pose: Pose
+    clearance_m: float = 0.0
 
     def __post_init__(self) -> None:
         kind = proto.ShapeKind(self.kind)
@@ -77,12 +79,14 @@ class Obstacle:
             raise ValueError(f"obstacle {self.name!r}: the first {need} of size_m must be > 0, got {size}")
         if not (np.all(np.isfinite(self.pose.position_m)) and np.all(np.isfinite(self.pose.rotation))):
             raise ValueError(f"obstacle {self.name!r}: its pose is not finite")
+        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise ValueError(f"obstacle {self.name!r}: clearance_m must be >= 0, got {self.clearance_m}")
 
     @staticmethod
-    def from_shape(shape: proto.Shape) -> Obstacle:
+    def from_shape(shape: proto.Shape, clearance_m: float = 0.0) -> Obstacle:
         """An obstacle from a scene shape (a ``ValueError`` for a segment, or bad sizes)."""
         return Obstacle(shape.name, proto.ShapeKind(shape.kind), tuple(shape.size_m),
-                        Pose.from_xyzw(shape.pose.position_m, shape.pose.orientation_xyzw))  # fmt: skip
+                        Pose.from_xyzw(shape.pose.position_m, shape.pose.orientation_xyzw), clearance_m)  # fmt: skip
 
     def geometry(self) -> coal.CollisionGeometry:
         kind = proto.ShapeKind(self.kind)
@@ -279,8 +283,8 @@ class CollisionScene:
     """Validity of configurations of arm ``side``: the robot with the other arm held at ``other_q`` (or swept
     along ``other_path``), and ``obstacles``.
 
-    Obstacles and the other arm must stay ``margin_m`` away; the arm's own links and the robot's body
-    ``self_margin_m``. ``valid(q)`` takes the arm's 7 joint values; ``checks`` counts the configurations
+    Obstacles and the other arm must stay ``margin_m`` away (an obstacle with a clearance, that much
+    more); the arm's own links and the robot's body ``self_margin_m``. ``valid(q)`` takes the arm's 7 joint values; ``checks`` counts the configurations
     checked.
     """
 
@@ -344,13 +348,15 @@ class CollisionScene:
         margins[np.ix_(other_idx, moving_idx)] = margin_m
         if obstacle_idx:
             mask[np.ix_(moving_idx, np.array(obstacle_idx))] = True
-            margins[:, n_robot:] = margin_m
+            margins[:, n_robot:] = margin_m + np.array([ob.clearance_m for ob in self.obstacles])
         gm.setCollisionPairs(mask, True)
         self.geom = gm
         self.gdata = pin.GeometryData(gm)
         for pair, req in zip(gm.collisionPairs, self.gdata.collisionRequests, strict=True):
             req.security_margin = float(margins[pair.first, pair.second])
         self.manager = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, self.gdata)
+        self._cleared = any(ob.clearance_m > 0 for ob in self.obstacles)
+        self._no_clearance: tuple[pin.GeometryData, object] | None = None
         self._sweep = _Sweep(self, np.asarray(other_path, dtype=float), sweep_resolution_rad) if swept else None
         # Configurations near which contact-free is enough (no margin): see ``relax_near``.
         self._relaxed: list[np.ndarray] = []
@@ -365,6 +371,33 @@ class CollisionScene:
                 req.security_margin = 0.0
             self._exact = (gdata, pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, gdata))
         return self._exact
+
+    def _margins_only(self) -> tuple[pin.GeometryData, object]:
+        """The narrow phase with the margins but without the obstacles' clearances (built when needed)."""
+        if self._no_clearance is None:
+            gdata = pin.GeometryData(self.geom)
+            n_robot = len(self.robot.geom.geometryObjects)
+            for pair, req, base in zip(self.geom.collisionPairs, gdata.collisionRequests, self.gdata.collisionRequests,
+                                       strict=True):  # fmt: skip
+                clear = self.obstacles[pair.second - n_robot].clearance_m if pair.second >= n_robot else 0.0
+                req.security_margin = base.security_margin - clear
+            self._no_clearance = (gdata, pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, gdata))
+        return self._no_clearance
+
+    def valid_goal(self, q: np.ndarray) -> bool:
+        """Whether ``q`` may end a motion: as ``valid``, but nearer an obstacle than its clearance (not
+        than the margin) is allowed, as it is near the start: a motion may end next to a person, the
+        clearance keeps its way clear of them."""
+        if self.valid(q):
+            return True
+        if not self._cleared:
+            return False
+        self.checks += 1
+        self.q[self.index] = q
+        gdata, manager = self._margins_only()
+        if pin.computeCollisions(self.model, self.data, manager, self.q, True):
+            return False
+        return self._sweep is None or not self._sweep.hit(gdata, self.margin_m)
 
     def relax_near(self, configurations: Iterable[np.ndarray], radius_rad: float) -> None:
         """Within ``radius_rad`` (joint-space distance) of these configurations, a configuration only has

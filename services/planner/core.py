@@ -183,7 +183,9 @@ class Planner:
             raise RequestError(str(exc)) from None
         start = self._start(arm, req.start_rad)
         other = self._other(arm, req.other_arm_rad, fallback_home=False)
-        scene = self._scene(arm, other, req.obstacles, req.other_arm_path_rad)
+        if not (math.isfinite(req.obstacle_clearance_m) and req.obstacle_clearance_m >= 0):
+            raise RequestError(f"obstacle_clearance_m must be >= 0, got {req.obstacle_clearance_m}")
+        scene = self._scene(arm, other, req.obstacles, req.other_arm_path_rad, req.obstacle_clearance_m)
 
         def fail(failure: PlanFailure, reason: str) -> PlanReply:
             figures.checks = scene.checks
@@ -199,7 +201,7 @@ class Planner:
                                            "goal_rad")
             else:
                 target = ik.IkTarget(self._target_in_base(arm, req.target, req.header.frame_id), IkMode(req.mode))
-                res = ik.solve(arm, target, start, rng=self._rng, options=self.ik_options, accept=scene.valid)
+                res = ik.solve(arm, target, start, rng=self._rng, options=self.ik_options, accept=scene.valid_goal)
                 figures.ik_s += res.solve_time_s
                 if not res.success:
                     return fail(*_ik_failure(res, scene))
@@ -245,7 +247,7 @@ class Planner:
         # A pre-grasp configuration whose straight descent is blocked or not continuous: try another one.
         for attempt in range(3):
             seed = start if attempt == 0 else arm.random_configuration(self._rng)
-            res = ik.solve(arm, ik.IkTarget(pre, mode), seed, rng=self._rng, options=self.ik_options, accept=scene.valid)
+            res = ik.solve(arm, ik.IkTarget(pre, mode), seed, rng=self._rng, options=self.ik_options, accept=scene.valid_goal)
             figures.ik_s += res.solve_time_s
             if not res.success:
                 kind, reason = _ik_failure(res, scene)
@@ -382,12 +384,12 @@ class Planner:
         return arm.to_base(pose) if _frame(frame_id) == "world" else pose
 
     def _scene(self, arm: ArmKinematics, other: np.ndarray, shapes: Sequence[proto.Shape],
-               other_path: Sequence[Sequence[float]]) -> CollisionScene:  # fmt: skip
+               other_path: Sequence[Sequence[float]], clearance_m: float = 0.0) -> CollisionScene:  # fmt: skip
         c = self.config
         obstacles: list[Obstacle] = [self.bench] if self.bench is not None else []
         for shape in shapes:
             try:
-                obstacles.append(Obstacle.from_shape(shape))
+                obstacles.append(Obstacle.from_shape(shape, clearance_m))
             except ValueError as exc:
                 raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
         sweep = None

@@ -44,6 +44,18 @@ class Config:
     correction_interval_s: float = 1.5
     """At least this long between two corrective re-plans (SWITCH, AVOID, HOME) of one arm."""
     plan_timeout_s: float = 2.0
+    plan_around_worker: bool = True
+    """Under tracking and intent, motions to a point and home are planned around the worker's body (and,
+    under intent, the areas its hands are predicted to reach), ``worker_clearance_m`` from it, when the
+    planner finds such a motion (``services.task.motion``); detection ignores the worker."""
+    worker_clearance_m: float = 0.10
+    """Kept from the worker's capsules (the safety service's body model) by motions planned around it, m."""
+    worker_horizon_s: float = 0.4
+    """The worker's limbs are also kept clear of where their measured velocity takes them in this long, s."""
+    predicted_height_m: float = 0.30
+    """Under intent, the space over a predicted area up to this height above the bench is kept clear, m."""
+    worker_time_budget_s: float = 0.5
+    """The path search of a motion around the worker, at most, s (then it is planned without)."""
     cycle: CycleConfig = field(default_factory=CycleConfig)
 
     def __post_init__(self) -> None:
@@ -53,6 +65,11 @@ class Config:
             raise ValueError("decision_hz must be above 0")
         if not self.occupied_margin_m >= 0:
             raise ValueError(f"occupied_margin_m must be >= 0, got {self.occupied_margin_m}")
+        for name in ("worker_clearance_m", "worker_horizon_s", "predicted_height_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.worker_time_budget_s > 0:
+            raise ValueError(f"worker_time_budget_s must be > 0, got {self.worker_time_budget_s}")
 
 
 PORTS = Ports(
@@ -60,7 +77,8 @@ PORTS = Ports(
         "objects": Input(topics.OBJECTS, doc="the detected apples"),
         "arm_status": Input(topics.ARM_STATUS, doc="the arms' execution of the trajectories sent"),
         "gripper_state": Input(topics.GRIPPER_STATE, doc="the grippers, for the grasp check"),
-        "skeleton": Input(topics.SKELETON, required=False, doc="the worker's wrists (tracking and intent strategies)"),
+        "skeleton": Input(topics.SKELETON, required=False, doc="the worker's wrists (tracking and intent strategies) "
+                          "and body (motions planned around it)"),
         "intent": Input(topics.INTENT, required=False, doc="the squeezed intents per hand (intent strategy)"),
         "reset": Input(topics.RESET, required=False, doc="the reset button: the robot's buffers are empty"),
         "joint_state": Input(topics.JOINT_STATE, required=False, doc="the arms' joints: where the grippers are (AVOID)"),

@@ -13,8 +13,8 @@ above the arm's first free buffer place.  4 release: down, open the gripper.  5 
 done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for the reset button.
 
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
-SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area
-then re-targets, HOME interrupts and goes home (all the way, if so configured) until a target is free. SLOW
+SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area,
+away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so configured) until a target is free. SLOW
 and STOP are the safety service's: the arm service slows and pauses the motion and then resumes the
 same trajectory.
 """
@@ -58,8 +58,8 @@ class Motion(Protocol):
     def to_point(self, arm: str, point_m: np.ndarray) -> Plan:
         """Collision-free to the gripper pointing down at ``point_m``."""
 
-    def line(self, arm: str, dz_m: float) -> Plan:
-        """A straight vertical line of ``dz_m`` (negative: down) from where the arm is."""
+    def line(self, arm: str, dz_m: float, dxy_m: tuple[float, float] = (0.0, 0.0)) -> Plan:
+        """A straight line of ``dz_m`` up (negative: down) and ``dxy_m`` across from where the arm is."""
 
     def home(self, arm: str) -> Plan:
         """To the arm's home configuration."""
@@ -92,6 +92,10 @@ class CycleConfig:
     object elsewhere still means it moved."""
     target_moved_m: float = 0.03
     """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
+    evade_m: float = 0.10
+    """AVOID's evasion rises ``approach_height_m`` and moves this far (horizontally) away from the nearest
+    of the worker's wrists, m (HRC-IMC's evasion movement; straight up when no wrist is known, or when
+    the way across is blocked)."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
     home_before_retarget: bool = False
@@ -287,13 +291,28 @@ class ArmCycle:
         if flag is Flag.SWITCH:
             self._start_pick(apples, occupied, taken, motion, actions)
         elif flag is Flag.AVOID:
-            if self._send(motion.line(self.arm, self.config.approach_height_m), Phase.APPROACH, actions):
+            rise, away = self.config.approach_height_m, self._away_from_worker(view)
+            if (self._send(motion.line(self.arm, rise, away), Phase.APPROACH, actions)
+                    or (away != (0.0, 0.0) and self._send(motion.line(self.arm, rise), Phase.APPROACH, actions))):
                 self.target = None
                 self._after_avoid = True
         elif flag is Flag.HOME:
             if self._send(motion.home(self.arm), Phase.HOME, actions):
                 self.target = None
                 self._homing_away = self.config.home_before_retarget
+
+    def _away_from_worker(self, view: ArmView) -> tuple[float, float]:
+        """The evasion's horizontal part: ``evade_m`` from the nearest wrist's side of the gripper (m)."""
+        if view.gripper_m is None or not self.avoid_m or self.config.evade_m <= 0:
+            return (0.0, 0.0)
+        g = np.asarray(view.gripper_m, float)[:2]
+        nearest = min((np.asarray(w, float)[:2] for w in self.avoid_m), key=lambda w: float(np.linalg.norm(g - w)))
+        d = g - nearest
+        n = float(np.linalg.norm(d))
+        if n < 1e-6:
+            return (0.0, 0.0)
+        d *= self.config.evade_m / n
+        return (float(d[0]), float(d[1]))
 
     def _arrived(self, now_s: float, view: ArmView, actions: list[Action]) -> None:
         """The trajectory of the current phase has finished."""

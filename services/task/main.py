@@ -25,7 +25,10 @@ from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
 from services.task.motion import BusMotion, area_below
-from services.task.strategy import Apple, Hand, occupied_areas
+from services.safety.config import HumanConfig
+from services.safety.human import BadSkeleton, HumanTracker
+from services.task.strategy import Apple, Hand, occupied_areas, predicted_areas
+from services.task.worker import area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
 
@@ -44,7 +47,9 @@ class Task(Service[Config]):
         self._objects: proto.DetectedObjects | None = None
         self._status: dict[str, proto.ArmStatus] = {}
         self._gripper: dict[str, proto.GripperState] = {}
-        self._skeletons: list[tuple[float, proto.Skeleton]] = []
+        self._skeletons: list[tuple[float, proto.Skeleton, float]] = []
+        """The two newest skeletons: (when they arrived, the frame, when it was captured), s."""
+        self._bodies: dict[int, HumanTracker] = {}
         self._intent: dict[str, tuple[float, str]] = {}
         self._resets = 0
         self._sent_seq: dict[str, int] = {}
@@ -69,6 +74,11 @@ class Task(Service[Config]):
         ]
 
     def deactivate(self) -> None:
+        m = self.motion
+        if m.detours_planned or m.detours_refused:
+            why = ", ".join(f"{k} {n}" for k, n in m.refusals.most_common())
+            self.log.info("motions around the worker: %d planned, %d planned without it (%s; the last: %s)",
+                          m.detours_planned, m.detours_refused, why or "-", m.last_refusal or "-")  # fmt: skip
         for sub in self._subs:
             if sub is not None:
                 sub.close()
@@ -93,9 +103,26 @@ class Task(Service[Config]):
         with self._lock:
             self._gripper[msg.arm] = msg
 
+    def _time_of(self, header: proto.Header) -> float:
+        """When a message's state was current, s: its simulated time in lockstep, else its capture time
+        (the arrival when it has none)."""
+        if self.clock.active:
+            return self.clock.time_of(header)
+        return header.capture_time_ns / 1e9 if header.capture_time_ns else self._now()
+
     def _on_skeleton(self, key: str, msg: proto.Skeleton) -> None:
         with self._lock:
-            self._skeletons = (self._skeletons + [(self._now(), msg)])[-2:]
+            captured = self._time_of(msg.header)
+            self._skeletons = (self._skeletons + [(self._now(), msg, captured)])[-2:]
+            if not self.config.plan_around_worker:
+                return
+            body = self._bodies.get(msg.body_id) or HumanTracker(HumanConfig())
+            try:
+                body.update(msg, captured)
+            except BadSkeleton as exc:
+                self.bus.stats.reject(key, exc.reason)  # the wrists may still serve the strategy
+                return
+            self._bodies[msg.body_id] = body
 
     def _on_intent(self, key: str, msg: proto.HandIntent) -> None:
         with self._lock:
@@ -111,15 +138,15 @@ class Task(Service[Config]):
         out: dict[str, Hand | None] = {"left": None, "right": None}
         if not self._skeletons or now - self._skeletons[-1][0] > self.config.skeleton_max_age_s:
             return out
-        newest = self._skeletons[-1][1]
-        older = self._skeletons[0][1] if len(self._skeletons) == 2 else None
+        _, newest, t_newest = self._skeletons[-1]
+        _, older, t_older = self._skeletons[0] if len(self._skeletons) == 2 else (None, None, t_newest)
         for hand, joint in WRISTS.items():
             p = _joint(newest, joint)
             if p is None:
                 continue
             v = np.zeros(3)
             q = _joint(older, joint) if older is not None else None
-            dt = (newest.header.capture_time_ns - older.header.capture_time_ns) / 1e9 if older is not None else 0.0
+            dt = t_newest - t_older
             if q is not None and dt > 0:
                 v = (p - q) / dt
             t, label = self._intent.get(hand, (0.0, UNKNOWN))
@@ -171,6 +198,7 @@ class Task(Service[Config]):
             self._occupied_at[area] = now
         occupied = {a for a, t in self._occupied_at.items() if now - t <= self.config.occupied_hold_s}
         avoid = [] if self.config.strategy == "detection" else [h.wrist_m for h in hands.values() if h is not None]
+        self._plan_around_worker(now, hands)
         for arm, cycle in self.cycles.items():
             taken = {c.target.object_id for a, c in self.cycles.items() if a != arm and c.target is not None}
             before = (cycle.phase, cycle.flag, cycle.reason)
@@ -189,6 +217,22 @@ class Task(Service[Config]):
             header=proto.Header(), strategy=self.config.strategy, arms=[c.status() for c in self.cycles.values()],
             objects_remaining=len(apples), run_time_s=now - self.run_started,
         ))  # fmt: skip
+
+    def _plan_around_worker(self, now: float, hands: dict[str, Hand | None]) -> None:
+        """The worker's shapes for this decision's motions (none: detection, or no fresh skeleton)."""
+        c = self.config
+        shapes = []
+        if c.plan_around_worker and c.strategy != "detection":
+            with self._lock:
+                fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
+                bodies = [b.shapes() for b in self._bodies.values() if b.time_s is not None] if fresh else []
+            for body in bodies:
+                shapes += body_obstacles(body, c.worker_horizon_s)
+            if c.strategy == "intent" and bodies:
+                areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
+                                        speed_m_s=c.presence_speed_m_s)  # fmt: skip
+                shapes += area_obstacles(self.layout, areas, height_m=c.predicted_height_m, clearance_m=c.worker_clearance_m)
+        self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s)
 
     def run(self) -> None:
         period = 1.0 / self.config.decision_hz

@@ -4,17 +4,27 @@ Consumes the cycle's requests (a point for the gripper, a vertical line, home) a
 joint states; produces ``core.Plan``s: the planned trajectory (its segments joined, each at rest at its
 ends) or the planner's failure and reason. The arm's gripper position comes from forward kinematics of
 the latest joint state (``services.planner.kinematics``).
+
+Around the worker (``around``): motions to a point and home are first asked with the worker's shapes as
+obstacles (``services.task.worker``), kept ``clearance_m`` from along the way; when the planner finds no
+such motion (the goal or the start in contact with the worker, no path within the budget), the same
+motion is asked without them, as the cell did before it looked at the worker; ``detours_planned`` and
+``detours_refused`` count the two outcomes, ``refusals`` the planner's reasons. Straight lines (descents,
+releases, the evasion of AVOID) never take them: they leave or reach a place next to the worker on
+purpose.
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 
+import msgspec
 import numpy as np
 
 from common.bus import Bus, BusError
 from common.layout import Layout
-from proto import Header, JointState, Pose, Trajectory, TrajectoryPoint, topics
+from proto import Header, JointState, Pose, Shape, Trajectory, TrajectoryPoint, topics
 from proto.planning import DOWN_XYZW, IkMode, PlanKind, PlanReply, PlanRequest
 from services.task.core import Plan
 
@@ -55,10 +65,39 @@ class BusMotion:
         self._lock = threading.Lock()
         self._joints: dict[str, np.ndarray] = {}
         self.failures = 0
+        self._worker: list[Shape] = []
+        self._clearance_m = 0.0
+        self._worker_budget_s = 0.0
+        self.detours_planned = 0
+        self.detours_refused = 0
+        self.refusals: collections.Counter[str] = collections.Counter()
+        """Why motions were planned without the worker: the planner's failure kinds."""
+        self.last_refusal = ""
+
+    def around(self, shapes: list[Shape], clearance_m: float, time_budget_s: float = 0.0) -> None:
+        """Plan the next motions around ``shapes`` (the worker; empty: no worker), ``clearance_m`` from
+        them, each search within ``time_budget_s`` (0: the planner's)."""
+        self._worker, self._clearance_m, self._worker_budget_s = list(shapes), float(clearance_m), float(time_budget_s)
 
     def on_joint_state(self, key: str, msg: JointState) -> None:
         with self._lock:
             self._joints[msg.arm] = np.asarray(msg.position_rad, float)
+
+    def _ask_around(self, req: PlanRequest) -> Plan:
+        if self._worker:
+            around = msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
+                                             time_budget_s=self._worker_budget_s)  # fmt: skip
+            try:
+                reply = self.bus.request(self.key, around, PlanReply, timeout_s=self.timeout_s)
+            except BusError:
+                reply = None
+            if reply is not None and reply.success:
+                self.detours_planned += 1
+                return Plan(join_segments(reply))
+            self.detours_refused += 1
+            self.last_refusal = "no reply" if reply is None else f"{reply.failure}: {reply.reason}"
+            self.refusals["no reply" if reply is None else str(reply.failure)] += 1
+        return self._ask(req)
 
     def _ask(self, req: PlanRequest) -> Plan:
         try:
@@ -73,13 +112,15 @@ class BusMotion:
 
     def to_point(self, arm: str, point_m) -> Plan:
         target = Pose(position_m=tuple(float(v) for v in point_m), orientation_xyzw=DOWN_XYZW)
-        return self._ask(PlanRequest(header=Header(), arm=arm, kind=PlanKind.POSE, target=target, mode=IkMode.POSITION_APPROACH))
+        return self._ask_around(PlanRequest(header=Header(), arm=arm, kind=PlanKind.POSE, target=target,
+                                            mode=IkMode.POSITION_APPROACH))  # fmt: skip
 
-    def line(self, arm: str, dz_m: float) -> Plan:
-        return self._ask(PlanRequest(header=Header(), arm=arm, kind=PlanKind.LINE, line_offset_m=(0.0, 0.0, float(dz_m))))
+    def line(self, arm: str, dz_m: float, dxy_m: tuple[float, float] = (0.0, 0.0)) -> Plan:
+        offset = (float(dxy_m[0]), float(dxy_m[1]), float(dz_m))
+        return self._ask(PlanRequest(header=Header(), arm=arm, kind=PlanKind.LINE, line_offset_m=offset))
 
     def home(self, arm: str) -> Plan:
-        return self._ask(PlanRequest(header=Header(), arm=arm, kind=PlanKind.HOME))
+        return self._ask_around(PlanRequest(header=Header(), arm=arm, kind=PlanKind.HOME))
 
     def gripper_position(self, arm: str) -> np.ndarray | None:
         """The end effector's position in the world from the arm's latest joint state, m."""

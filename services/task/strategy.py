@@ -120,6 +120,17 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
     return out
 
 
+def predicted_areas(layout: Layout, hands: Mapping[str, Hand | None], *, distance_m: float,
+                    speed_m_s: float) -> set[str]:  # fmt: skip
+    """The task areas (A, BL, BR, C) that the present hands are predicted to reach (their squeezed
+    intents), without fringes: where the intent strategy's motions keep clear of (``services.task.worker``)."""
+    out: set[str] = set()
+    for hand in hands.values():
+        if hand is not None and present(layout, hand, distance_m=distance_m, speed_m_s=speed_m_s):
+            out |= _task_areas_of_intent(hand.intent)
+    return out
+
+
 def area_of(layout: Layout, apple: Apple) -> str:
     return layout.task_area_of(apple.centre_m)
 

@@ -125,3 +125,60 @@ def test_a_planned_pick_executed_by_the_twin_puts_the_gripper_on_the_target_in_i
     assert np.linalg.norm(gripper - target) < 0.01, (gripper, target)
     measured = np.array(core.arms["left"].joint_state(Header()).position_rad)
     assert np.allclose(planner.end_effector("left", measured).position_m, gripper, atol=1e-4)
+
+
+def test_the_task_plans_around_the_worker_and_without_it_when_it_must(cell_file, supervise, cell_bus, wait_until):
+    """The task's motions over the bus (``services.task.motion.BusMotion``): with the worker in the way,
+    the motion keeps the clearance from it; with the worker on the goal, the same motion is planned
+    without it (the cell still moves, as it did before it looked at the worker) and that is counted."""
+    from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, densify
+    from services.task.motion import BusMotion
+    from services.task.worker import capsule
+
+    cf = cell_file([PLANNER])
+    supervise(cf)
+    bus = cell_bus(cf.cell, cf.endpoint, service="task")
+    assert wait_until(lambda: topics.alive_key(cf.cell, "planner") in bus.alive(topics.alive_pattern(cf.cell)), 60.0)
+    kin = RobotKinematics.load("baxter")
+    motion = BusMotion(bus, cf.cell, "planner", "baxter", timeout_s=10.0)
+    publishers = {arm: bus.publisher(topics.JOINT_STATE, arm) for arm in ("left", "right")}
+
+    def home_plan():
+        for arm, pub in publishers.items():
+            pub.publish(_joint_state(kin, arm))
+        plan = motion.home("left")
+        return plan if plan.trajectory is not None else None
+
+    assert wait_until(home_plan, 20.0, 0.2), "no plan from the joint states"
+    left = kin.arm("left")
+    target = np.array([0.35, 0.10, 0.90])
+    straight = np.array([left.fk(left.home_rad, world=True).position_m, target])
+    mid = straight.mean(axis=0)
+    forearm = capsule("forearm_right", mid - [0.0, 0.1, 0.0], mid + [0.0, 0.1, 0.0], 0.045)
+    clearance = 0.10
+    motion.around([forearm], clearance, 2.0)
+    plan = motion.to_point("left", target)
+    assert plan.trajectory is not None, plan.reason
+    assert (motion.detours_planned, motion.detours_refused) == (1, 0)
+    path = np.array([p.position_rad for p in plan.trajectory.points])
+    assert np.linalg.norm(left.fk(path[-1], world=True).position_m - target) < 2e-3
+    scene = CollisionScene(RobotGeometry(kin), "left", kin.arm("right").home_rad,
+                           [Obstacle.from_shape(forearm, clearance)], margin_m=0.01)  # fmt: skip
+    relax = 0.3  # the planner's relax_radius_rad
+    kept = [q for q in densify(path, 0.005) if min(np.linalg.norm(q - path[0]), np.linalg.norm(q - path[-1])) > relax]
+    assert kept and all(scene.valid(q) for q in kept), "the motion keeps the clearance from the worker"
+    assert scene.first_invalid(path[[0, -1]], 0.005) is not None, "the straight motion would not have"
+
+    # The worker's hand beside the goal, within the clearance: the motion may end there.
+    beside = target + [0.0, 0.13, 0.0]
+    motion.around([capsule("hand_right", beside, beside, 0.05)], clearance, 2.0)
+    plan = motion.to_point("left", target)
+    assert plan.trajectory is not None and (motion.detours_planned, motion.detours_refused) == (2, 0), motion.last_refusal
+    # The worker's hand on the goal: no motion keeps clear of it, so the motion is planned without it.
+    motion.around([capsule("hand_right", target, target, 0.05)], clearance, 2.0)
+    plan = motion.to_point("left", target)
+    assert plan.trajectory is not None, plan.reason
+    assert motion.detours_refused == 1 and "goal_in_collision" in motion.last_refusal
+    assert motion.refusals == {"goal_in_collision": 1}
+    motion.around([], clearance)
+    assert motion.home("left").trajectory is not None and motion.detours_planned + motion.detours_refused == 3

@@ -44,6 +44,23 @@ def _positions(reply: proto.PlanReply) -> np.ndarray:
     return np.array([pt.position_rad for seg in reply.segments for pt in seg.trajectory.points])
 
 
+def _pose(position) -> "Pose":
+    from services.planner.kinematics import Pose
+
+    return Pose(np.asarray(position, float), np.eye(3))
+
+
+def _obstacle_distance(scene: CollisionScene, q: np.ndarray) -> tuple[float, str]:
+    """The smallest distance from the arm at ``q`` to the scene's obstacles, m, and the link."""
+    scene.q[scene.index] = q
+    pin.computeDistances(scene.model, scene.data, scene.geom, scene.gdata, scene.q)
+    best = (np.inf, "")
+    for pair, r in zip(scene.geom.collisionPairs, scene.gdata.distanceResults, strict=True):
+        if scene.geom.geometryObjects[pair.second].name.startswith("obstacle:") and r.min_distance < best[0]:
+            best = (float(r.min_distance), scene.geom.geometryObjects[pair.first].name)
+    return best
+
+
 def _pick_target(p: Planner, arm: str) -> tuple[float, float, float]:
     """A point in the arm's areas, an apple's centre above the bench."""
     area = p.kin.layout.area(p.kin.layout.arm_areas[arm][0])
@@ -144,6 +161,50 @@ def test_a_pick_around_an_obstacle_is_collision_free_when_densely_rechecked(plan
     far = [q for q in densify(move, 0.005)
            if min(np.linalg.norm(q - start), np.linalg.norm(q - goal)) > p.config.relax_radius_rad]  # fmt: skip
     assert far and all(scene.valid(q) for q in far)
+
+
+def test_a_clearance_from_the_requests_obstacles_keeps_the_motion_that_far_from_them(baxter):
+    """A person is kept farther from than a bench: with ``obstacle_clearance_m`` the planned move keeps
+    it (beyond the margin) from the request's obstacles, relaxed only near its start and goal."""
+    p, arm = baxter, "left"
+    mid = _blocking_box(p, arm).pose.position_m
+    ball = proto.Shape(name="worker", group="worker", kind=proto.ShapeKind.SPHERE, size_m=(0.05, 0.0, 0.0),
+                       pose=proto.Pose(position_m=mid))  # fmt: skip
+    clear = 0.10
+    target = _pick_target(p, arm)
+    found = {}
+    for clearance in (0.0, clear):
+        reply = p.plan_pick(arm, target, obstacles=[ball], obstacle_clearance_m=clearance, time_budget_s=5.0,
+                            **_homes(p, arm))  # fmt: skip
+        assert reply.success, reply.reason
+        found[clearance] = np.array([pt.position_rad for pt in reply.segments[0].trajectory.points])
+    scene = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad,
+                           [Obstacle.from_shape(ball, clear)], margin_m=p.config.collision_margin_m)  # fmt: skip
+
+    def far_from_ends(move):
+        return [q for q in densify(move, 0.005)
+                if min(np.linalg.norm(q - move[0]), np.linalg.norm(q - move[-1])) > p.config.relax_radius_rad]  # fmt: skip
+
+    kept = far_from_ends(found[clear])
+    assert kept and all(scene.valid(q) for q in kept), "the move keeps the clearance"
+    assert not all(scene.valid(q) for q in far_from_ends(found[0.0])), "without it, the move passes closer"
+
+
+def test_a_motion_may_end_within_an_obstacles_clearance_but_not_within_the_margin(baxter):
+    p, arm = baxter, "left"
+    q = p.kin.arm(arm).home_rad
+    tip = p.end_effector(arm, q).position_m
+    # A ball under the gripper at home, its gap to the fingers: beyond a 10 cm clearance, inside it, inside
+    # the 1 cm margin.
+    scene0 = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad, [], margin_m=0.01)
+    verdicts = {}
+    for gap, (lo, hi) in {0.30: (0.2, 0.4), 0.06: (0.04, 0.08), 0.005: (0.0, 0.01)}.items():
+        ball = Obstacle("hand", proto.ShapeKind.SPHERE, (0.04, 0, 0), _pose(tip - [0, 0, 0.04 + gap]), 0.10)
+        scene = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad, [ball], margin_m=0.01)
+        assert lo < _obstacle_distance(scene, q)[0] < hi
+        verdicts[gap] = (scene.valid(q), scene.valid_goal(q))
+    assert scene0.valid(q) and scene0.valid_goal(q)
+    assert verdicts == {0.30: (True, True), 0.06: (False, True), 0.005: (False, False)}
 
 
 def test_the_descent_is_a_straight_top_down_line_to_the_target(planner):
@@ -302,6 +363,7 @@ def test_failures_are_answers_with_a_kind_and_a_reason(baxter):
         ({"planner": "astar"}, "unknown planner"),
         ({"speed_scale": 0.0}, "speed_scale"),
         ({"time_budget_s": -1.0}, "time_budget_s"),
+        ({"obstacle_clearance_m": -0.1}, "obstacle_clearance_m"),
         ({"header": Header(frame_id="camera")}, "frame"),
         ({"obstacles": [proto.Shape(name="s", group="g", kind=proto.ShapeKind.SEGMENT, size_m=(0.1, 0, 0),
                                     pose=proto.Pose())]}, "not an obstacle"),  # fmt: skip

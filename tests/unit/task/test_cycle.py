@@ -20,6 +20,7 @@ class ScriptedMotion:
     def __init__(self):
         self.calls: list[tuple] = []
         self.fail_to_point = False
+        self.fail_across = False
 
     def _plan(self, *call) -> Plan:
         self.calls.append(call)
@@ -31,7 +32,12 @@ class ScriptedMotion:
             return Plan(None, "unreachable")
         return self._plan("to_point", arm, tuple(np.round(point_m, 3)))
 
-    def line(self, arm, dz_m):
+    def line(self, arm, dz_m, dxy_m=(0.0, 0.0)):
+        if any(dxy_m):
+            if self.fail_across:
+                self.calls.append(("line", arm, round(dz_m, 3), "blocked"))
+                return Plan(None, "approach_blocked")
+            return self._plan("line", arm, round(dz_m, 3), tuple(round(v, 3) for v in dxy_m))
         return self._plan("line", arm, round(dz_m, 3))
 
     def home(self, arm):
@@ -132,6 +138,23 @@ def test_an_occupied_target_area_switches_or_avoids_or_sends_the_arm_home():
     assert run.c.target.object_id == 1
     run.tick(occupied={"A", "BL"}, finish=False)
     assert run.c.flag is Flag.HOME and run.c.phase == Phase.HOME and run.c.target is None
+
+
+def test_avoid_evades_up_and_away_from_the_nearest_wrist_or_straight_up_when_that_is_blocked():
+    for blocked in (False, True):
+        run = Run(ArmCycle("left", L))
+        run.m.fail_across = blocked
+        run.tick()
+        assert run.c.target.object_id == 1
+        gripper = np.array([0.40, 0.05, L.table_height_m + 0.10])
+        near, far = gripper + [0.0, -0.20, 0.0], gripper + [0.5, 0.5, 0.0]  # the nearer wrist is at -y
+        view = ArmView(execution=MOVING, arm_area="A", gripper_m=gripper)
+        run.c.tick(run.t + 1.0, view, APPLES, {"A"}, set(), run.m, avoid_m=[far, near])
+        assert run.c.flag is Flag.AVOID and run.c.target is None
+        if blocked:  # the way across is blocked: straight up, still out of the area
+            assert run.m.calls[-2:] == [("line", "left", 0.12, "blocked"), ("line", "left", 0.12)]
+        else:
+            assert run.m.calls[-1] == ("line", "left", 0.12, (0.0, 0.10))
 
 
 def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():

@@ -12,10 +12,16 @@ before) to the reset that ended it. A run cut off at ``max_run_s`` is kept, mark
 
 from __future__ import annotations
 
+import re
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 
 EPISODE_GAP_S = 1.0
 """Contacts closer together than this (s) are one collision."""
+CORRECTION_WINDOW_S = 4.0
+"""A collision this soon (s) after a corrective flag of the arm it touched counts as after a correction
+(a corrective motion to a new target or home takes 2-4 s)."""
+CORRECTIVE = ("SWITCH", "AVOID", "HOME")
 
 
 @dataclass
@@ -37,6 +43,10 @@ class RunResult:
     """Wall-clock seconds the run took."""
     perception: str = "oracle"
     seed: int = 0
+    collision_parts: dict[str, int] = field(default_factory=dict)
+    """Collisions by the worker's body part of their first contact (head, torso, upper_arm, forearm, hand)."""
+    collisions_after_correction: int = 0
+    """Collisions within ``CORRECTION_WINDOW_S`` after a corrective flag of the arm touched."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -45,12 +55,22 @@ class RunResult:
 def episodes(times_s: list[float], gap_s: float = EPISODE_GAP_S) -> int:
     """How many episodes the sorted-or-not event times make, when events less than ``gap_s`` apart belong
     to one (a gap of exactly ``gap_s`` starts a new one)."""
-    n, last = 0, None
-    for t in sorted(times_s):
-        if last is None or t - last >= gap_s:
-            n += 1
-        last = t
-    return n
+    return len(episode_starts(times_s, gap_s))
+
+
+def episode_starts(times_s: list[float], gap_s: float = EPISODE_GAP_S) -> list[int]:
+    """The indices of the events that begin an episode (``episodes``), in time order."""
+    starts, last = [], None
+    for i in sorted(range(len(times_s)), key=lambda i: times_s[i]):
+        if last is None or times_s[i] - last >= gap_s:
+            starts.append(i)
+        last = times_s[i]
+    return starts
+
+
+def body_part(human_link: str) -> str:
+    """The worker's body part of a twin link: ``forearm_left`` -> ``forearm`` (no side)."""
+    return re.sub(r"_(left|right)$", "", human_link) or "unknown"
 
 
 @dataclass
@@ -68,6 +88,8 @@ class Session:
     results: list[RunResult] = field(default_factory=list)
     run_start_s: float | None = None
     _contacts: list[float] = field(default_factory=list)
+    _contact_of: list[tuple[str, str]] = field(default_factory=list)  # (body part, arm) of each contact
+    _corrected: dict[str, float] = field(default_factory=dict)  # arm -> when it last showed a corrective flag (s)
     _stops: int = 0
     _flags: dict[str, str] = field(default_factory=dict)
     _stop_ended: dict[str, float] = field(default_factory=dict)  # arm -> when its last STOP ended (s)
@@ -90,11 +112,17 @@ class Session:
         if self.results:
             return
         self.run_start_s, self._wall_start = t_s, wall_s
-        self._contacts, self._stops, self._robot_apples = [], 0, 0
+        self._contacts, self._contact_of, self._stops, self._robot_apples = [], [], 0, 0
 
-    def on_collision(self, t_s: float) -> None:
+    def on_collision(self, t_s: float, human_link: str = "", arm: str = "") -> None:
         if self.run_start_s is not None:
             self._contacts.append(t_s)
+            self._contact_of.append((body_part(human_link), arm))
+
+    def on_task_flag(self, arm: str, flag: str, t_s: float) -> None:
+        """The task's flag for an arm at ``t_s`` (its status)."""
+        if flag in CORRECTIVE:
+            self._corrected[arm] = t_s
 
     def on_flag(self, arm: str, flag: str, t_s: float) -> None:
         """An arm's flag at ``t_s``."""
@@ -123,14 +151,19 @@ class Session:
         return self._close(now_s, wall_s, finished=False)
 
     def _close(self, t_s: float, wall_s: float, *, finished: bool) -> RunResult:
+        starts = episode_starts(self._contacts, self.episode_gap_s)
+        parts = Counter(self._contact_of[i][0] for i in starts)
+        after = sum(0 <= self._contacts[i] - self._corrected.get(self._contact_of[i][1], -1e9) <= CORRECTION_WINDOW_S
+                    for i in starts)  # fmt: skip
         r = RunResult(
             strategy=self.strategy, participant=self.participant, run=self.run,
-            collisions=episodes(self._contacts, self.episode_gap_s), contacts=len(self._contacts),
+            collisions=len(starts), contacts=len(self._contacts),
             safety_stops=self._stops, cycle_time_s=t_s - self.run_start_s, finished=finished,
             robot_apples=self._robot_apples, start_s=self.run_start_s, wall_s=wall_s - self._wall_start,
-            perception=self.perception, seed=self.seed,
+            perception=self.perception, seed=self.seed, collision_parts=dict(sorted(parts.items())),
+            collisions_after_correction=after,
         )  # fmt: skip
         self.results.append(r)
         self.run_start_s, self._wall_start = t_s, wall_s
-        self._contacts, self._stops, self._robot_apples = [], 0, 0
+        self._contacts, self._contact_of, self._stops, self._robot_apples = [], [], 0, 0
         return r

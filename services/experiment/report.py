@@ -9,11 +9,14 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
   HIP §IV.D), with ``cycle_time_p_value_vs_X`` the same for cycle times;
 - ``safety_stops``: the same reduction and test for the safety stops (HIP counts its collisions as
   safety stops; with the safety service on, the cell stops before most contacts);
-- unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran.
+- unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran;
+- ``collision_parts`` and ``collisions_after_correction`` per strategy: where its collisions come from
+  (``kpi``: the worker's body part, and whether the arm had just made a corrective motion).
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +61,8 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             "collisions_total": int(sum(r.collisions for r in runs)),
             "collisions_mean": float(np.mean([r.collisions for r in runs])) if runs else None,
             "cycle_time_median_s": float(np.median(cycle)) if runs else None,
+            "collision_parts": dict(sorted(sum((Counter(r.collision_parts) for r in runs), Counter()).items())),
+            "collisions_after_correction": int(sum(r.collisions_after_correction for r in runs)),
         }
     out = {"strategies": strategies, "perception": settings["perception"], "safety": settings.get("safety", "monitor"),
            "settings": settings}
@@ -122,6 +127,25 @@ SAFETY_TEXT = {
 }
 
 
+PARTS = ("hand", "forearm", "upper_arm", "head", "torso")
+
+
+def _origins(summary: dict) -> list[str]:
+    """The table of where the collisions come from (none for results recorded before it was kept)."""
+    rows = {n: st for n, st in summary["strategies"].items() if st["runs"] and st.get("collision_parts")}
+    if not rows:
+        return []
+    parts = list(PARTS) + sorted({p for st in rows.values() for p in st["collision_parts"]} - set(PARTS))
+    lines = ["Where the collisions come from: the worker's body part of each collision's first contact, and how many "
+             "came within 4 s of a corrective flag (SWITCH, AVOID, HOME) of the arm touched.", "",
+             "| strategy | collisions | after a correction | " + " | ".join(p.replace("_", " ") for p in parts) + " |",
+             "| --- | ---: | ---: | " + " | ".join("---:" for _ in parts) + " |"]  # fmt: skip
+    for name, st in rows.items():
+        cells = " | ".join(str(st["collision_parts"].get(p, 0)) for p in parts)
+        lines.append(f"| {name} | {st['collisions_total']} | {st['collisions_after_correction']} | {cells} |")
+    return lines + [""]
+
+
 def markdown(summary: dict, plots: dict[str, str]) -> str:
     s = summary["settings"]
     lines = [
@@ -158,6 +182,7 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         "each holds the arm in a protective stop before it continues. A safety stop is an arm's flag turning to STOP "
         "(stops of an arm less than 1 s apart are one).", "",
     ]  # fmt: skip
+    lines += _origins(summary)
     for key, path in plots.items():
         lines.append(f"![{key}]({Path(path).name})")
     if summary.get("sessions_done", 0) < summary.get("sessions_planned", 0):

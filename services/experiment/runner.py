@@ -139,7 +139,13 @@ class _Probe:
 
     def on_collision(self, key: str, msg) -> None:
         with self.lock:
-            self.session.on_collision(self.clock.time_of(msg.header))
+            self.session.on_collision(self.clock.time_of(msg.header), msg.human_link, msg.arm)
+
+    def on_task(self, key: str, msg) -> None:
+        with self.lock:
+            t = self.clock.time_of(msg.header)
+            for arm in msg.arms:
+                self.session.on_task_flag(arm.arm, str(arm.flag), t)
 
     def on_safety(self, key: str, msg) -> None:
         with self.lock:
@@ -182,6 +188,7 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
                 bus.subscribe_stream(topics.COLLISION, "twin", callback=probe.on_collision),
                 bus.subscribe_stream(topics.RESET, "twin", callback=probe.on_reset),
                 bus.subscribe_stream(topics.SAFETY, "safety", callback=probe.on_safety),
+                bus.subscribe_stream(topics.TASK_STATUS, "task", callback=probe.on_task),
             ]
             probe.advanced_at = time.monotonic() + 120.0  # bringing the cell up takes a while; then stall_s applies
             while True:

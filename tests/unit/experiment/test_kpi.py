@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from services.experiment.kpi import Session, episodes
+from services.experiment.kpi import RunResult, Session, body_part, episodes
 
 
 def test_contacts_less_than_the_gap_apart_are_one_collision():
@@ -34,6 +34,26 @@ def test_a_session_splits_its_events_into_runs_at_the_resets_that_end_them():
     assert r1.cycle_time_s == 60.0 and r1.finished and r1.wall_s == 20.0 and r1.participant == 3
     r2 = s.on_reset(100.0, 130.0, finished=True, robot_apples=1)
     assert (r2.run, r2.collisions, r2.safety_stops, r2.robot_apples, r2.cycle_time_s) == (2, 0, 0, 1, 30.0)
+
+
+def test_each_collision_is_put_down_to_its_first_contacts_body_part_and_to_a_correction_just_before():
+    assert body_part("forearm_left") == "forearm" and body_part("head") == "head" and body_part("") == "unknown"
+    s = Session("intent", 0, max_run_s=300.0)
+    s.start(0.0, wall_s=0.0)
+    s.on_task_flag("left", "SWITCH", 10.0)
+    s.on_task_flag("left", "GO", 11.0)  # the flag is back to GO: the motion it started still counts
+    s.on_collision(13.0, "forearm_right", "left")  # 3 s after the left arm's switch
+    s.on_collision(13.5, "hand_right", "left")  # the same collision: its first contact decides
+    s.on_collision(16.0, "hand_left", "right")  # the right arm made no correction
+    s.on_task_flag("right", "HOME", 20.0)
+    s.on_collision(25.0, "head", "right")  # 5 s after: too long ago
+    s.on_collision(30.0, "head", "left")  # 20 s after the left arm's switch
+    r = s.on_reset(40.0, 10.0, finished=True)
+    assert r.collisions == 4 and r.collision_parts == {"forearm": 1, "hand": 1, "head": 2}
+    assert r.collisions_after_correction == 1
+    # Results written before these were kept read with none.
+    old = {k: v for k, v in r.to_json().items() if k not in ("collision_parts", "collisions_after_correction")}
+    assert RunResult(**old).collision_parts == {} and RunResult(**old).collisions_after_correction == 0
 
 
 def test_a_run_that_does_not_end_is_cut_off_unfinished_at_max_run_s():

@@ -67,3 +67,18 @@ def test_a_report_of_nothing_done_has_no_plots_and_still_reads(tmp_path):
     s = summarise([], SETTINGS)
     assert box_plots(s, tmp_path) == {} and list(tmp_path.iterdir()) == []
     assert "intent" in markdown(s, {})
+
+
+def test_the_report_says_where_the_collisions_come_from_when_the_runs_kept_it():
+    import dataclasses
+
+    kept = [dataclasses.replace(r, collision_parts={"hand": r.collisions}, collisions_after_correction=r.collisions // 2)
+            for r in RESULTS if r.strategy != "intent"]  # fmt: skip
+    kept[0] = dataclasses.replace(kept[0], collision_parts={"forearm": 1, "head": kept[0].collisions - 1})
+    s = summarise(kept, SETTINGS)
+    tracking = s["strategies"]["tracking"]
+    assert tracking["collision_parts"] == {"forearm": 1, "hand": 6, "head": 1}
+    assert tracking["collisions_after_correction"] == 1 + 0 + 1 + 1
+    text = markdown(s, {})
+    assert "| tracking | 8 | 3 | 6 | 1 | 0 | 1 | 0 |" in text and "| detection | 16 | 7 | 16 | 0 | 0 | 0 | 0 |" in text
+    assert "where the collisions come from" not in markdown(summarise(RESULTS, SETTINGS), {}).lower()

@@ -9,10 +9,16 @@ acted on gets an answer with ``success`` false and the reason.
 
 from __future__ import annotations
 
+import time
+
 from common.service import Service, run_service
 from proto import topics
 from services.planner.config import PORTS, Config
 from services.planner.core import Planner
+
+
+SLOW_S = 1.0
+"""An answer that took longer than this is logged, s (the task waits 2 s for one)."""
 
 
 class PlannerService(Service[Config]):
@@ -39,9 +45,15 @@ class PlannerService(Service[Config]):
 
     def _answer(self, query: topics.Query, handler):
         def answer(request):
+            t0 = time.perf_counter()
             reply = handler(request)
+            took = time.perf_counter() - t0
             if not reply.success:
-                self.log.info("%s for the %s arm failed: %s (%s)", query.name, request.arm, reply.failure, reply.reason)
+                self.log.info("%s for the %s arm failed after %.2f s: %s (%s)", query.name, request.arm, took,
+                              reply.failure, reply.reason)  # fmt: skip
+            elif took > SLOW_S:
+                self.log.info("%s for the %s arm took %.2f s (%d obstacles, %d collision checks)", query.name,
+                              request.arm, took, len(request.obstacles), getattr(reply, "collision_checks", 0))  # fmt: skip
             return reply
 
         return answer

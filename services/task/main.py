@@ -25,10 +25,8 @@ from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
 from services.task.motion import BusMotion, area_below
-from services.safety.config import HumanConfig
-from services.safety.human import BadSkeleton, HumanTracker
 from services.task.strategy import Apple, Hand, occupied_areas, predicted_areas
-from services.task.worker import area_obstacles, body_obstacles
+from services.task.worker import BadSkeleton, Bodies, area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
 
@@ -49,7 +47,7 @@ class Task(Service[Config]):
         self._gripper: dict[str, proto.GripperState] = {}
         self._skeletons: list[tuple[float, proto.Skeleton, float]] = []
         """The two newest skeletons: (when they arrived, the frame, when it was captured), s."""
-        self._bodies: dict[int, HumanTracker] = {}
+        self._bodies = Bodies()
         self._intent: dict[str, tuple[float, str]] = {}
         self._resets = 0
         self._sent_seq: dict[str, int] = {}
@@ -116,13 +114,10 @@ class Task(Service[Config]):
             self._skeletons = (self._skeletons + [(self._now(), msg, captured)])[-2:]
             if not self.config.plan_around_worker:
                 return
-            body = self._bodies.get(msg.body_id) or HumanTracker(HumanConfig())
             try:
-                body.update(msg, captured)
+                self._bodies.update(msg, captured)
             except BadSkeleton as exc:
                 self.bus.stats.reject(key, exc.reason)  # the wrists may still serve the strategy
-                return
-            self._bodies[msg.body_id] = body
 
     def _on_intent(self, key: str, msg: proto.HandIntent) -> None:
         with self._lock:
@@ -225,7 +220,7 @@ class Task(Service[Config]):
         if c.plan_around_worker and c.strategy != "detection":
             with self._lock:
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
-                bodies = [b.shapes() for b in self._bodies.values() if b.time_s is not None] if fresh else []
+                bodies = self._bodies.shapes() if fresh else []
             for body in bodies:
                 shapes += body_obstacles(body, c.worker_horizon_s)
             if c.strategy == "intent" and bodies:

@@ -89,14 +89,15 @@ class BusMotion:
                                              time_budget_s=self._worker_budget_s)  # fmt: skip
             try:
                 reply = self.bus.request(self.key, around, PlanReply, timeout_s=self.timeout_s)
-            except BusError:
-                reply = None
-            if reply is not None and reply.success:
+            except BusError as exc:  # no planner to answer (it may be starting): asking again would not help
+                self.failures += 1
+                return Plan(None, f"planner: {exc}")
+            if reply.success:
                 self.detours_planned += 1
                 return Plan(join_segments(reply))
             self.detours_refused += 1
-            self.last_refusal = "no reply" if reply is None else f"{reply.failure}: {reply.reason}"
-            self.refusals["no reply" if reply is None else str(reply.failure)] += 1
+            self.refusals[str(reply.failure)] += 1
+            self.last_refusal = f"{reply.failure}: {reply.reason}"
         return self._ask(req)
 
     def _ask(self, req: PlanRequest) -> Plan:

@@ -24,12 +24,45 @@ from collections.abc import Iterable
 import numpy as np
 
 from common.layout import Layout
-from proto import Pose, Shape, ShapeKind
-from services.safety.human import HumanShapes
+from proto import Pose, Shape, ShapeKind, Skeleton
+from services.safety.config import HumanConfig
+from services.safety.human import BadSkeleton, HumanShapes, HumanTracker
+
+__all__ = ["BadSkeleton", "Bodies", "area_obstacles", "body_obstacles", "capsule"]
 
 GROUP = "worker"
 MIN_SWEEP_M = 0.02
 """A limb end that moves less than this in ``horizon_s`` gets no swept copy."""
+
+
+RESTART_S = 1.0
+"""A frame this much older than a body's last one starts its track again (the twin started again, or
+the lockstep clock came and times are simulated from then on), s."""
+
+
+class Bodies:
+    """The worker's bodies, one ``HumanTracker`` (the safety service's model) per skeleton body id."""
+
+    def __init__(self, config: HumanConfig | None = None):
+        self.config = config or HumanConfig()
+        self._tracks: dict[int, HumanTracker] = {}
+
+    def update(self, msg: Skeleton, time_s: float) -> None:
+        """Take a frame captured at ``time_s``; BadSkeleton (and no change) if it cannot be used. A frame
+        no newer than the body's last one, by less than ``RESTART_S``, is that frame again (a lockstep
+        step handed out twice) and changes nothing; one older by more starts the body's track again."""
+        track = self._tracks.get(msg.body_id)
+        if track is not None and track.time_s is not None and time_s <= track.time_s:
+            if time_s > track.time_s - RESTART_S:
+                return
+            track = None
+        track = track or HumanTracker(self.config)
+        track.update(msg, time_s)
+        self._tracks[msg.body_id] = track
+
+    def shapes(self) -> list[HumanShapes]:
+        """Each body's capsules at its last frame."""
+        return [t.shapes() for t in self._tracks.values() if t.time_s is not None]
 
 
 def _xyzw_from_x_axis(direction: np.ndarray) -> tuple[float, float, float, float]:

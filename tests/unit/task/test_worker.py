@@ -12,7 +12,7 @@ from proto.sensors import BODY_JOINTS
 from services.planner.collision import Obstacle
 from services.safety.config import HumanConfig
 from services.safety.human import HumanTracker
-from services.task.worker import GROUP, area_obstacles, body_obstacles, capsule
+from services.task.worker import GROUP, BadSkeleton, Bodies, area_obstacles, body_obstacles, capsule
 
 
 def _ends(shape) -> tuple[np.ndarray, np.ndarray]:
@@ -77,3 +77,18 @@ def test_a_predicted_area_is_kept_clear_up_to_its_edges_and_b_is_one_box():
         assert cz - hz == pytest.approx(L.table_height_m) and cz + hz + clearance == pytest.approx(L.table_height_m + 0.30)
     assert area_obstacles(L, set(), height_m=0.3, clearance_m=clearance) == []
     assert area_obstacles(L, {"A"}, height_m=0.3, clearance_m=0.2) == [], "a clearance wider than the area: no box"
+
+
+def test_bodies_ignore_a_frame_seen_again_restart_when_time_goes_back_and_refuse_a_bad_frame():
+    bodies = Bodies()
+    bodies.update(_skeleton(0.0), 100.0)  # on the wall clock, before the lockstep clock came
+    bodies.update(_skeleton(0.0, (0.1, 0.0, 0.0)), 100.0)  # the same time again: nothing new
+    hand = [limb.name for limb in HumanConfig().limbs].index("hand_right")
+    assert bodies.shapes()[0].a_m[hand][0] == pytest.approx(-0.6), "the repeated frame changed nothing"
+    bodies.update(_skeleton(0.0, (0.1, 0.0, 0.0)), 0.5)  # simulated time from now on: a new track
+    assert bodies.shapes()[0].time_s == 0.5 and bodies.shapes()[0].a_m[hand][0] == pytest.approx(-0.5)
+    bad = _skeleton(0.0)
+    bad.joints = bad.joints[1:]
+    with pytest.raises(BadSkeleton, match="missing joints"):
+        bodies.update(bad, 0.6)
+    assert bodies.shapes()[0].time_s == 0.5

@@ -284,8 +284,8 @@ class CollisionScene:
     along ``other_path``), and ``obstacles``.
 
     Obstacles and the other arm must stay ``margin_m`` away (an obstacle with a clearance, that much
-    more); the arm's own links and the robot's body ``self_margin_m``. ``valid(q)`` takes the arm's 7 joint values; ``checks`` counts the configurations
-    checked.
+    more); the arm's own links and the robot's body ``self_margin_m``. ``valid(q)`` takes the arm's 7
+    joint values; ``checks`` counts the configurations checked.
     """
 
     def __init__(

@@ -14,9 +14,9 @@ done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for 
 
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
 SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area,
-away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so configured) until a target is free. SLOW
-and STOP are the safety service's: the arm service slows and pauses the motion and then resumes the
-same trajectory.
+away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so
+configured) until a target is free. SLOW and STOP are the safety service's: the arm service slows and
+pauses the motion and then resumes the same trajectory.
 """
 
 from __future__ import annotations

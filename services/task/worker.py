@@ -14,6 +14,7 @@ hands are predicted to reach; produces ``proto.Shape``s (world frame, m) for a `
   edge (the arm may still work in the area next to it).
 
 The planner keeps ``clearance_m`` from all of them beyond its margin (``PlanRequest.obstacle_clearance_m``).
+``Bodies`` keeps the capsules' tracks from the skeleton frames, one per body.
 """
 
 from __future__ import annotations
@@ -33,8 +34,6 @@ __all__ = ["BadSkeleton", "Bodies", "area_obstacles", "body_obstacles", "capsule
 GROUP = "worker"
 MIN_SWEEP_M = 0.02
 """A limb end that moves less than this in ``horizon_s`` gets no swept copy."""
-
-
 RESTART_S = 1.0
 """A frame this much older than a body's last one starts its track again (the twin started again, or
 the lockstep clock came and times are simulated from then on), s."""

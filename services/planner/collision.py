@@ -363,25 +363,27 @@ class CollisionScene:
         self._relax_radius_rad = 0.0
         self._exact: tuple[pin.GeometryData, object] | None = None
 
+    def _narrow_phase(self, margins: Iterable[float]) -> tuple[pin.GeometryData, object]:
+        """Geometry data and a broad-phase manager whose pairs take these margins (one per pair)."""
+        gdata = pin.GeometryData(self.geom)
+        for req, m in zip(gdata.collisionRequests, margins, strict=True):
+            req.security_margin = float(m)
+        return gdata, pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, gdata)
+
     def _exact_check(self) -> tuple[pin.GeometryData, object]:
         """The narrow phase without margins (built when first needed)."""
         if self._exact is None:
-            gdata = pin.GeometryData(self.geom)
-            for req in gdata.collisionRequests:
-                req.security_margin = 0.0
-            self._exact = (gdata, pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, gdata))
+            self._exact = self._narrow_phase([0.0] * len(self.geom.collisionPairs))
         return self._exact
 
     def _margins_only(self) -> tuple[pin.GeometryData, object]:
         """The narrow phase with the margins but without the obstacles' clearances (built when needed)."""
         if self._no_clearance is None:
-            gdata = pin.GeometryData(self.geom)
             n_robot = len(self.robot.geom.geometryObjects)
-            for pair, req, base in zip(self.geom.collisionPairs, gdata.collisionRequests, self.gdata.collisionRequests,
-                                       strict=True):  # fmt: skip
-                clear = self.obstacles[pair.second - n_robot].clearance_m if pair.second >= n_robot else 0.0
-                req.security_margin = base.security_margin - clear
-            self._no_clearance = (gdata, pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom, gdata))
+            self._no_clearance = self._narrow_phase(
+                req.security_margin - (self.obstacles[pair.second - n_robot].clearance_m if pair.second >= n_robot else 0.0)
+                for pair, req in zip(self.geom.collisionPairs, self.gdata.collisionRequests, strict=True)
+            )  # fmt: skip
         return self._no_clearance
 
     def valid_goal(self, q: np.ndarray) -> bool:

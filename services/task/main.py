@@ -214,19 +214,23 @@ class Task(Service[Config]):
         ))  # fmt: skip
 
     def _plan_around_worker(self, now: float, hands: dict[str, Hand | None]) -> None:
-        """The worker's shapes for this decision's motions (none: detection, or no fresh skeleton)."""
+        """The worker's shapes for this decision's motions (none: detection, or no fresh skeleton), made
+        only if a motion is asked for, from the bodies as they are now."""
         c = self.config
-        shapes = []
+        bodies = []
         if c.plan_around_worker and c.strategy != "detection":
             with self._lock:
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
                 bodies = self._bodies.shapes() if fresh else []
-            for body in bodies:
-                shapes += body_obstacles(body, c.worker_horizon_s)
+
+        def shapes() -> list[proto.Shape]:
+            out = [s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)]
             if c.strategy == "intent" and bodies:
                 areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
                                         speed_m_s=c.presence_speed_m_s)  # fmt: skip
-                shapes += area_obstacles(self.layout, areas, height_m=c.predicted_height_m, clearance_m=c.worker_clearance_m)
+                out += area_obstacles(self.layout, areas, height_m=c.predicted_height_m, clearance_m=c.worker_clearance_m)
+            return out
+
         self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s)
 
     def run(self) -> None:

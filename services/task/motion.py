@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import threading
+from collections.abc import Callable, Sequence
 
 import msgspec
 import numpy as np
@@ -65,7 +66,8 @@ class BusMotion:
         self._lock = threading.Lock()
         self._joints: dict[str, np.ndarray] = {}
         self.failures = 0
-        self._worker: list[Shape] = []
+        self._worker: list[Shape] | None = []
+        self._worker_of: Callable[[], Sequence[Shape]] = list
         self._clearance_m = 0.0
         self._worker_budget_s = 0.0
         self.detours_planned = 0
@@ -74,16 +76,22 @@ class BusMotion:
         """Why motions were planned without the worker: the planner's failure kinds."""
         self.last_refusal = ""
 
-    def around(self, shapes: list[Shape], clearance_m: float, time_budget_s: float = 0.0) -> None:
+    def around(self, shapes: Sequence[Shape] | Callable[[], Sequence[Shape]], clearance_m: float,
+               time_budget_s: float = 0.0) -> None:  # fmt: skip
         """Plan the next motions around ``shapes`` (the worker; empty: no worker), ``clearance_m`` from
-        them, each search within ``time_budget_s`` (0: the planner's)."""
-        self._worker, self._clearance_m, self._worker_budget_s = list(shapes), float(clearance_m), float(time_budget_s)
+        them, each search within ``time_budget_s`` (0: the planner's). A callable is called once, when a
+        motion is first asked (most decisions ask for none)."""
+        self._worker_of = shapes if callable(shapes) else (lambda: shapes)
+        self._worker = None
+        self._clearance_m, self._worker_budget_s = float(clearance_m), float(time_budget_s)
 
     def on_joint_state(self, key: str, msg: JointState) -> None:
         with self._lock:
             self._joints[msg.arm] = np.asarray(msg.position_rad, float)
 
     def _ask_around(self, req: PlanRequest) -> Plan:
+        if self._worker is None:
+            self._worker = list(self._worker_of())
         if self._worker:
             around = msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
                                              time_budget_s=self._worker_budget_s)  # fmt: skip

@@ -13,7 +13,18 @@ from proto.common import Header, Pose
 from proto.events import CollisionEvent, EStopEvent, ResetEvent
 from proto.intent import HandIntent
 from proto.perception import DetectedObject, DetectedObjects
-from proto.planning import IkMode, IkReply, IkRequest, PlanFailure, PlanKind, PlanReply, PlanRequest, PlanSegment
+from proto.planning import (
+    IkMode,
+    IkReply,
+    IkRequest,
+    PathCheckReply,
+    PathCheckRequest,
+    PlanFailure,
+    PlanKind,
+    PlanReply,
+    PlanRequest,
+    PlanSegment,
+)
 from proto.robot import (
     ArmStatus,
     ExecutionState,
@@ -72,6 +83,8 @@ __all__ = [
     "Keypoint",
     "LifecycleState",
     "Message",
+    "PathCheckReply",
+    "PathCheckRequest",
     "PlanFailure",
     "PlanKind",
     "PlanReply",

@@ -153,3 +153,36 @@ class PlanReply(Message, tag="hrc/planning/v1/PlanReply"):
     ik_time_s: float = 0.0
     search_time_s: float = 0.0
     collision_checks: int = 0
+
+
+class PathCheckRequest(Message, tag="hrc/planning/v1/PathCheckRequest"):
+    """Whether ``arm`` moving along ``path_rad`` (configurations in order, piecewise linear between them,
+    rad; a running trajectory's next stretch) keeps clear of ``obstacles`` (world shapes: a person).
+
+    Only the obstacles are checked, each kept ``collision_margin_m`` (the planner's) plus
+    ``obstacle_clearance_m`` away from the arm's links: the path was planned free of the robot itself,
+    the bench and the other arm, and the obstacles have moved since.
+    """
+
+    header: Header
+    arm: str
+    path_rad: list[list[float]] = []
+    obstacles: list[Shape] = []
+    obstacle_clearance_m: float = 0.0
+
+
+class PathCheckReply(Message, tag="hrc/planning/v1/PathCheckReply"):
+    """``clear``, or where the path first comes too near an obstacle: ``blocked_index`` is the index in
+    ``path_rad`` of the configuration (or the start of the segment) where it does, ``contacts`` the pairs
+    there (``link / obstacle:NAME``). ``success`` false: the request could not be acted on (``reason``)."""
+
+    header: Header
+    arm: str
+    success: bool
+    failure: PlanFailure = PlanFailure.NONE
+    reason: str = ""
+    clear: bool = True
+    blocked_index: int = -1
+    contacts: list[str] = []
+    collision_checks: int = 0
+    check_time_s: float = 0.0

@@ -16,7 +16,7 @@ from proto.base import Message
 from proto.events import CollisionEvent, EStopEvent, ResetEvent
 from proto.intent import HandIntent
 from proto.perception import DetectedObjects
-from proto.planning import IkReply, IkRequest, PlanReply, PlanRequest
+from proto.planning import IkReply, IkRequest, PathCheckReply, PathCheckRequest, PlanReply, PlanRequest
 from proto.robot import ArmStatus, GripperCommand, GripperState, JointCommand, JointState, Trajectory
 from proto.safety import SafetyState
 from proto.scene import SceneState
@@ -117,7 +117,8 @@ class Query:
 
 IK = Query("ik", IkRequest, IkReply, "the planner: joint values for an end-effector target")
 PLAN = Query("plan", PlanRequest, PlanReply, "the planner: a collision-free timed motion of one arm")
-QUERIES: dict[str, Query] = {q.name: q for q in (IK, PLAN)}
+CHECK = Query("check", PathCheckRequest, PathCheckReply, "the planner: whether an arm's path keeps clear of obstacles")
+QUERIES: dict[str, Query] = {q.name: q for q in (IK, PLAN, CHECK)}
 
 
 def check_name(name: str, what: str = "name") -> str:

@@ -284,7 +284,8 @@ class CollisionScene:
     along ``other_path``), and ``obstacles``.
 
     Obstacles and the other arm must stay ``margin_m`` away (an obstacle with a clearance, that much
-    more); the arm's own links and the robot's body ``self_margin_m``. ``valid(q)`` takes the arm's 7
+    more); the arm's own links and the robot's body ``self_margin_m``. Without ``robot_pairs`` only the
+    obstacles are checked (not the robot against itself or the other arm). ``valid(q)`` takes the arm's 7
     joint values; ``checks`` counts the configurations checked.
     """
 
@@ -299,6 +300,7 @@ class CollisionScene:
         margin_m: float = 0.01,
         self_margin_m: float = 0.0,
         sweep_resolution_rad: float = 0.05,
+        robot_pairs: bool = True,
     ):
         if side not in robot.arm_objects:
             raise ValueError(f"no arm {side!r}")
@@ -342,7 +344,7 @@ class CollisionScene:
         robot_mask = np.zeros((n_robot, n_robot), dtype=bool)
         robot_mask[moving_idx] = checked[moving_idx] & targets
         robot_mask = np.triu(robot_mask | robot_mask.T, 1)
-        mask[:n_robot, :n_robot] = robot_mask
+        mask[:n_robot, :n_robot] = robot_mask if robot_pairs else False
         other_idx = np.array(sorted(other_arm))
         margins[np.ix_(moving_idx, other_idx)] = margin_m
         margins[np.ix_(other_idx, moving_idx)] = margin_m

@@ -25,7 +25,19 @@ from collections.abc import Sequence
 import numpy as np
 
 import proto
-from proto import Header, IkMode, IkReply, IkRequest, PlanFailure, PlanKind, PlanReply, PlanRequest, PlanSegment
+from proto import (
+    Header,
+    IkMode,
+    IkReply,
+    IkRequest,
+    PathCheckReply,
+    PathCheckRequest,
+    PlanFailure,
+    PlanKind,
+    PlanReply,
+    PlanRequest,
+    PlanSegment,
+)
 from proto.planning import DOWN_XYZW
 from services.planner import cartesian, ik, ik_compiled, ompl_plan, timing
 from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, bench_obstacle
@@ -165,6 +177,42 @@ class Planner:
         reply.ik_time_s = figures.ik_s
         reply.search_time_s = figures.search_s
         reply.collision_checks = figures.checks
+        return reply
+
+    def check(self, req: PathCheckRequest) -> PathCheckReply:
+        """Whether the arm along ``req.path_rad`` keeps clear of ``req.obstacles`` (only them), checked at
+        every configuration and between them every ``recheck_resolution_rad``."""
+        t0 = time.perf_counter()
+        c = self.config
+        with self._lock:
+            try:
+                arm = self._arm(req.arm)
+                if not req.path_rad:
+                    raise RequestError("a path check needs at least one configuration in path_rad")
+                path = np.array([self._values(arm, q, f"path_rad[{i}]") for i, q in enumerate(req.path_rad)])
+                if not (math.isfinite(req.obstacle_clearance_m) and req.obstacle_clearance_m >= 0):
+                    raise RequestError(f"obstacle_clearance_m must be >= 0, got {req.obstacle_clearance_m}")
+                obstacles = []
+                for shape in req.obstacles:
+                    try:
+                        obstacles.append(Obstacle.from_shape(shape, req.obstacle_clearance_m))
+                    except ValueError as exc:
+                        raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
+            except RequestError as exc:
+                return PathCheckReply(header=Header(), arm=req.arm, success=False, failure=PlanFailure.INVALID_REQUEST,
+                                      reason=str(exc), check_time_s=time.perf_counter() - t0)  # fmt: skip
+            reply = PathCheckReply(header=Header(), arm=arm.side, success=True)
+            if obstacles:
+                other = self._other(arm, [], fallback_home=True)  # not checked: it only fills the model
+                scene = CollisionScene(self.geometry, arm.side, other, obstacles, margin_m=c.collision_margin_m,
+                                       robot_pairs=False)  # fmt: skip
+                blocked = _first_blocked(scene, path, c.recheck_resolution_rad)
+                if blocked is not None:
+                    i, q = blocked
+                    reply.clear, reply.blocked_index = False, i
+                    reply.contacts = [f"{a} / {b}" for a, b in scene.collisions(q)]
+                reply.collision_checks = scene.checks
+        reply.check_time_s = time.perf_counter() - t0
         return reply
 
     # --- planning
@@ -401,6 +449,19 @@ class Planner:
             margin_m=c.collision_margin_m,
             self_margin_m=c.self_margin_m, sweep_resolution_rad=c.sweep_resolution_rad,
         )  # fmt: skip
+
+
+def _first_blocked(scene: CollisionScene, path: np.ndarray, resolution_rad: float) -> tuple[int, np.ndarray] | None:
+    """The first configuration of ``path`` that is not valid in ``scene``, in the path's order, with the
+    index of the configuration (or of the segment's start) where it lies; None when none is."""
+    for i, q in enumerate(path):
+        if not scene.valid(q):
+            return i, q
+        if i + 1 < len(path):
+            between = scene.first_invalid(np.vstack([q, path[i + 1]]), resolution_rad)
+            if between is not None:
+                return i, between
+    return None
 
 
 def _ik_failure(res: ik.IkResult, scene: CollisionScene) -> tuple[PlanFailure, str]:

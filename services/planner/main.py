@@ -1,9 +1,10 @@
 """The planner service: answers IK and motion-plan queries for the cell's robot over the bus.
 
 Consumes the arms' joint states (so that a query may start from the current state) and the queries
-``topics.IK`` (``proto.IkRequest``) and ``topics.PLAN`` (``proto.PlanRequest``) at
-``hrc/{cell}/{name}/ik`` and ``hrc/{cell}/{name}/plan``; produces their answers (``proto.IkReply``,
-``proto.PlanReply``). A request that does not decode gets an error reply; one that decodes but cannot be
+``topics.IK`` (``proto.IkRequest``), ``topics.PLAN`` (``proto.PlanRequest``) and ``topics.CHECK``
+(``proto.PathCheckRequest``: does a running motion still keep clear of the worker) at
+``hrc/{cell}/{name}/ik``, ``.../plan`` and ``.../check``; produces their answers (``proto.IkReply``,
+``proto.PlanReply``, ``proto.PathCheckReply``). A request that does not decode gets an error reply; one that decodes but cannot be
 acted on gets an answer with ``success`` false and the reason.
 """
 
@@ -36,6 +37,7 @@ class PlannerService(Service[Config]):
         self._sub = self.subscribe_input("joint_state", callback=self._on_joint_state)
         self.bus.serve(self.bus.key(topics.IK), topics.IK.request, self._answer(topics.IK, self.core.ik))
         self.bus.serve(self.bus.key(topics.PLAN), topics.PLAN.request, self._answer(topics.PLAN, self.core.plan))
+        self.bus.serve(self.bus.key(topics.CHECK), topics.CHECK.request, self._answer(topics.CHECK, self.core.check))
 
     def _on_joint_state(self, key: str, msg) -> None:
         if not self.core.update_joint_state(msg) and not self._warned_state:

@@ -17,6 +17,13 @@ SWITCH re-targets and plans from where the arm is, AVOID first raises the arm ou
 away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so
 configured) until a target is free. SLOW and STOP are the safety service's: the arm service slows and
 pauses the motion and then resumes the same trajectory.
+
+The running motion is watched (``CycleConfig.watch_worker``): every tick, the next stretch of the
+trajectory the arm executes is checked against the worker as it is now (``Motion.blocked_ahead``); when
+the two meet, a motion to a point or home is planned again around the worker from where the arm is (and
+taken if its own next stretch is clear), else the arm holds where it is (``Motion.hold``) and, each time
+the hold ends, asks again for the rest of its motion (a line: what is left of it); after ``max_hold_s``
+of holding it takes the motion as the planner gives it, around the worker or not.
 """
 
 from __future__ import annotations
@@ -30,6 +37,10 @@ import numpy as np
 
 from common.layout import Layout
 from proto import ArmTask, ExecutionState, Flag, Trajectory
+
+Goal = tuple[str, "np.ndarray | None"]
+"""What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point, or None
+when the gripper's position was not known), world frame, m."""
 from services.task.strategy import Apple, choose_target, corrective_flag
 
 
@@ -63,6 +74,16 @@ class Motion(Protocol):
 
     def home(self, arm: str) -> Plan:
         """To the arm's home configuration."""
+
+    def around_only(self, arm: str, goal: Goal) -> Plan:
+        """A motion to a point or home that keeps clear of the worker, or none (no fallback without it)."""
+
+    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float) -> str:
+        """What the stretch of ``trajectory`` after ``from_s`` (s along its timing) comes too near: the
+        worker's parts it meets, or "" when it keeps clear (or nothing is watched)."""
+
+    def hold(self, arm: str) -> Plan:
+        """A trajectory that keeps the arm where it is for a moment."""
 
 
 @dataclass
@@ -98,6 +119,14 @@ class CycleConfig:
     the way across is blocked)."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
+    watch_worker: bool = True
+    """Check the running motion against the worker every tick, and plan again around it or hold when they
+    meet (the motion's ``blocked_ahead`` says; it watches nothing under the detection strategy)."""
+    max_hold_s: float = 2.0
+    """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
+    stand still next to the goal)."""
+    line_done_m: float = 0.005
+    """A held line with less than this of it left is done, m."""
     home_before_retarget: bool = False
     """An arm sent HOME because its target's area became occupied goes all the way home before it takes
     another target (no turning back mid-way). Under the intent strategy the predicted areas move every
@@ -128,6 +157,8 @@ class ArmView:
     """The task area under the gripper, when it is over the bench."""
     gripper_m: np.ndarray | None = None
     """Where the gripper is (world frame, m), when the arm's joints are known."""
+    progress_s: float | None = None
+    """How far along the timing of the trajectory the cycle sent the arm is, s (known once it reports it)."""
 
 
 @dataclass
@@ -156,6 +187,14 @@ class ArmCycle:
     _homing_away: bool = False
     """On the way home after a HOME correction (``CycleConfig.home_before_retarget``)."""
     avoid_m: tuple[np.ndarray, ...] = ()
+    trajectory: Trajectory | None = None
+    """The trajectory sent last."""
+    _goal: Goal | None = None
+    """Where the trajectory sent last goes (None: not watched)."""
+    _held_since_s: float | None = None
+    """Holding for the worker since then (the trajectory sent last is a hold)."""
+    watch_replans: int = 0
+    watch_holds: int = 0
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -178,15 +217,27 @@ class ArmCycle:
         self._failures.clear()
 
     # --- helpers
-    def _send(self, plan: Plan, phase: Phase, actions: list[Action]) -> bool:
+    def _send(self, plan: Plan, phase: Phase, actions: list[Action], goal: Goal | None = None) -> bool:
+        """Send a planned motion of ``phase`` (to ``goal``, watched if given); False with the reason if
+        there is none."""
         if plan.trajectory is None:
             self.reason = f"phase {int(phase)}: {plan.reason}"
             return False
         self.phase = phase
         self.moving = True
         self.reason = ""
+        self.trajectory = plan.trajectory
+        self._goal = goal if self.config.watch_worker else None
+        self._held_since_s = None
         actions.append(Action(trajectory=plan.trajectory))
         return True
+
+    def _send_line(self, motion: Motion, view: ArmView, phase: Phase, actions: list[Action], dz_m: float,
+                   dxy_m: tuple[float, float] = (0.0, 0.0)) -> bool:  # fmt: skip
+        """A line of ``phase`` from where the arm is, ``dz_m`` up and ``dxy_m`` across."""
+        end = None if view.gripper_m is None else np.asarray(view.gripper_m, float) + [dxy_m[0], dxy_m[1], dz_m]
+        plan = motion.line(self.arm, dz_m, dxy_m) if any(dxy_m) else motion.line(self.arm, dz_m)
+        return self._send(plan, phase, actions, ("line", end))
 
     def _gripper(self, width_m: float, what: str, now_s: float, actions: list[Action]) -> None:
         actions.append(Action(gripper=(width_m, self.config.grip_force_n)))
@@ -204,11 +255,11 @@ class ArmCycle:
         target = self._choose(apples, occupied, taken | gave_up)
         if target is None:
             if self.phase != Phase.HOME:
-                self._send(motion.home(self.arm), Phase.HOME, actions)
+                self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None))
             self.target = None
             return
         above = target.centre_m + np.array([0.0, 0.0, self.config.approach_height_m])
-        if self._send(motion.to_point(self.arm, above), Phase.APPROACH, actions):
+        if self._send(motion.to_point(self.arm, above), Phase.APPROACH, actions, ("point", above)):
             self.target = target
         else:
             self._failures[target.object_id] = self._failures.get(target.object_id, 0) + 1
@@ -236,6 +287,8 @@ class ArmCycle:
                 self._gripper(self.config.open_width_m, "failed", now_s, actions)
                 return actions
             elif view.execution != ExecutionState.DONE:
+                if self._watch(now_s, view, motion, actions):
+                    return actions
                 if now_s - self._corrected_at_s >= self.correction_interval_s:
                     self._correct(view, apples, occupied, taken, motion, actions)
                     if actions:
@@ -243,7 +296,10 @@ class ArmCycle:
                 return actions
             else:
                 self.moving = False
-                self._arrived(now_s, view, actions)
+                if self._held_since_s is not None:
+                    self._resume(now_s, view, motion, actions)
+                else:
+                    self._arrived(now_s, view, actions)
                 return actions
         if now_s < self.wait_until_s:
             return actions
@@ -253,7 +309,7 @@ class ArmCycle:
         if self.phase in (Phase.HOME, Phase.RAISE) or (self.phase == Phase.APPROACH and self.target is None):
             if self.buffer_count >= self.buffer_capacity:
                 self.phase = Phase.BUFFER_FULL
-                self._send(motion.home(self.arm), Phase.BUFFER_FULL, actions)
+                self._send(motion.home(self.arm), Phase.BUFFER_FULL, actions, ("home", None))
                 return actions
             self._start_pick(apples, occupied, taken, motion, actions)
         elif self.phase == Phase.APPROACH and self._after_avoid:
@@ -292,12 +348,12 @@ class ArmCycle:
             self._start_pick(apples, occupied, taken, motion, actions)
         elif flag is Flag.AVOID:
             rise, away = self.config.approach_height_m, self._away_from_worker(view)
-            if (self._send(motion.line(self.arm, rise, away), Phase.APPROACH, actions)
-                    or (away != (0.0, 0.0) and self._send(motion.line(self.arm, rise), Phase.APPROACH, actions))):
+            if (self._send_line(motion, view, Phase.APPROACH, actions, rise, away)
+                    or (away != (0.0, 0.0) and self._send_line(motion, view, Phase.APPROACH, actions, rise))):
                 self.target = None
                 self._after_avoid = True
         elif flag is Flag.HOME:
-            if self._send(motion.home(self.arm), Phase.HOME, actions):
+            if self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None)):
                 self.target = None
                 self._homing_away = self.config.home_before_retarget
 
@@ -341,14 +397,14 @@ class ArmCycle:
         c = self.config
         step, self._gripper_step = self._gripper_step, ""
         if step == "open_for_grasp":
-            if not self._send(motion.line(self.arm, self._pending_line), Phase.DESCEND, actions):
-                self._send(motion.home(self.arm), Phase.HOME, actions)
+            if not self._send_line(motion, view, Phase.DESCEND, actions, self._pending_line):
+                self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None))
         elif step == "close":
-            self._send(motion.line(self.arm, c.approach_height_m - c.grasp_height_m), Phase.RETREAT, actions)
+            self._send_line(motion, view, Phase.RETREAT, actions, c.approach_height_m - c.grasp_height_m)
         elif step == "check":
             if view.holding:
                 above = self.buffer_place() + np.array([0.0, 0.0, c.approach_height_m])
-                if not self._send(motion.to_point(self.arm, above), Phase.TO_BUFFER, actions):
+                if not self._send(motion.to_point(self.arm, above), Phase.TO_BUFFER, actions, ("point", above)):
                     self._gripper(c.open_width_m, "dropped", now_s, actions)
             else:
                 self.reason = "grasp check failed: the gripper closed on nothing"
@@ -357,6 +413,69 @@ class ArmCycle:
             self.target = None
             self.phase = Phase.APPROACH  # the paper: a failed check goes back to phase 0
         elif step == "descend_to_release":
-            self._send(motion.line(self.arm, self._pending_line), Phase.RELEASE, actions)
+            self._send_line(motion, view, Phase.RELEASE, actions, self._pending_line)
         elif step == "release":
-            self._send(motion.line(self.arm, c.approach_height_m - c.release_height_m), Phase.RAISE, actions)
+            self._send_line(motion, view, Phase.RAISE, actions, c.approach_height_m - c.release_height_m)
+
+    # --- watching the running motion against the worker
+    def _watch(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action]) -> bool:
+        """Check the running motion's next stretch against the worker; True when it was replaced (planned
+        again around the worker, or held)."""
+        if self._goal is None or self._held_since_s is not None or self.trajectory is None or view.progress_s is None:
+            return False
+        what = motion.blocked_ahead(self.arm, self.trajectory, view.progress_s)
+        if not what:
+            return False
+        kind, _ = self._goal
+        if kind in ("point", "home"):
+            plan = motion.around_only(self.arm, self._goal)
+            if plan.trajectory is not None and not motion.blocked_ahead(self.arm, plan.trajectory, 0.0):
+                self._send(plan, self.phase, actions, self._goal)
+                self.watch_replans += 1
+                self.reason = f"planned again around the worker ({what})"
+                return True
+        return self._hold(now_s, motion, actions, f"the worker is in the way: {what}")
+
+    def _hold(self, now_s: float, motion: Motion, actions: list[Action], why: str) -> bool:
+        """Stay where the arm is (the goal kept); False if the arm cannot be held (no joint state)."""
+        plan = motion.hold(self.arm)
+        if plan.trajectory is None:
+            return False
+        since, goal = self._held_since_s, self._goal
+        self._send(plan, self.phase, actions)
+        self._goal, self._held_since_s = goal, now_s if since is None else since
+        self.watch_holds += since is None
+        self.reason = f"holding ({why})"
+        return True
+
+    def _resume(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action]) -> None:
+        """A hold ended: the rest of the motion, kept clear of the worker (while ``max_hold_s`` lasts)."""
+        kind, end = self._goal
+        patient = now_s - self._held_since_s < self.config.max_hold_s
+        if kind == "line":
+            if end is None or view.gripper_m is None:
+                self._held_since_s = None
+                self._arrived(now_s, view, actions)  # nothing left to go by: on, as if it had arrived
+                return
+            left = end - np.asarray(view.gripper_m, float)
+            if float(np.linalg.norm(left)) < self.config.line_done_m:
+                self._held_since_s = None
+                self._arrived(now_s, view, actions)
+                return
+            plan = motion.line(self.arm, float(left[2]), (float(left[0]), float(left[1])))
+        elif patient:
+            plan = motion.around_only(self.arm, self._goal)
+        else:
+            plan = motion.to_point(self.arm, end) if kind == "point" else motion.home(self.arm)
+        if plan.trajectory is not None and (not patient or not motion.blocked_ahead(self.arm, plan.trajectory, 0.0)):
+            self._send(plan, self.phase, actions, self._goal if patient else None)
+            return
+        if patient and self._hold(now_s, motion, actions, plan.reason or "the worker is in the way"):
+            return
+        # No way on: the motion is given up as a failed plan is (the gripper opens, the pick starts again).
+        self._held_since_s = None
+        if self.target is not None:
+            self._failures[self.target.object_id] = self._failures.get(self.target.object_id, 0) + 1
+        self.target = None
+        self._gripper(self.config.open_width_m, "failed", now_s, actions)
+        self.reason = f"phase {int(self.phase)}: {plan.reason or 'the arm could not be held'}"

@@ -40,7 +40,8 @@ class Task(Service[Config]):
         self.layout = get_layout(c.layout)
         self.cycles = {arm: ArmCycle(arm, self.layout, c.cycle, len(self.layout.robot_buffers[arm]),
                                      correction_interval_s=c.correction_interval_s) for arm in c.arms}  # fmt: skip
-        self.motion = BusMotion(self.bus, self.cell, c.planner, c.robot, timeout_s=c.plan_timeout_s, layout=c.layout)
+        self.motion = BusMotion(self.bus, self.cell, c.planner, c.robot, timeout_s=c.plan_timeout_s, layout=c.layout,
+                                watch_horizon_s=c.watch_horizon_s, watch_clearance_m=c.watch_clearance_m)  # fmt: skip
         self._lock = threading.Lock()
         self._objects: proto.DetectedObjects | None = None
         self._status: dict[str, proto.ArmStatus] = {}
@@ -51,6 +52,7 @@ class Task(Service[Config]):
         self._intent: dict[str, tuple[float, str]] = {}
         self._resets = 0
         self._sent_seq: dict[str, int] = {}
+        self._sent_duration: dict[str, float] = {}
         self._occupied_at: dict[str, float] = {}
         self._traj_pubs = {arm: self.bus.publisher(topics.TRAJECTORY, arm) for arm in c.arms}
         self._grip_pubs = {arm: self.bus.publisher(topics.GRIPPER_COMMAND, arm) for arm in c.arms}
@@ -77,6 +79,12 @@ class Task(Service[Config]):
             why = ", ".join(f"{k} {n}" for k, n in m.refusals.most_common())
             self.log.info("motions around the worker: %d planned, %d planned without it (%s; the last: %s)",
                           m.detours_planned, m.detours_refused, why or "-", m.last_refusal or "-")  # fmt: skip
+        if m.watch_checks or m.watch_errors:
+            replans = sum(c.watch_replans for c in self.cycles.values())
+            holds = sum(c.watch_holds for c in self.cycles.values())
+            self.log.info("running motions checked against the worker %d times (%d failed to answer): %d met it (the "
+                          "last: %s); %d planned again around it, %d holds", m.watch_checks, m.watch_errors,
+                          m.watch_blocked, m.last_block or "-", replans, holds)  # fmt: skip
         for sub in self._subs:
             if sub is not None:
                 sub.close()
@@ -170,11 +178,13 @@ class Task(Service[Config]):
         st = self._status.get(arm)
         g = self._gripper.get(arm)
         sent = self._sent_seq.get(arm)
-        execution = st.state if st is not None and sent is not None and st.trajectory_seq == sent and st.trajectory_source == self.name else None
+        ours = st is not None and sent is not None and st.trajectory_seq == sent and st.trajectory_source == self.name
+        # Progress along the trajectory sent: the arm's timing may begin with a connection to its start.
+        progress = max(0.0, st.progress_s - max(0.0, st.duration_s - self._sent_duration[arm])) if ours else None
         gripper = self.motion.gripper_position(arm)  # one forward kinematics for both
-        return ArmView(execution=execution, gripper_width_m=None if g is None else g.width_m,
+        return ArmView(execution=st.state if ours else None, gripper_width_m=None if g is None else g.width_m,
                        holding=False if g is None else g.holding, arm_area=area_below(gripper, self.layout),
-                       gripper_m=gripper)  # fmt: skip
+                       gripper_m=gripper, progress_s=progress)  # fmt: skip
 
     # --- the loop
     def decide(self) -> None:
@@ -205,6 +215,7 @@ class Task(Service[Config]):
                 if action.trajectory is not None:
                     self._traj_pubs[arm].publish(action.trajectory)
                     self._sent_seq[arm] = action.trajectory.header.seq
+                    self._sent_duration[arm] = action.trajectory.duration_s
                 if action.gripper is not None:
                     self._grip_pubs[arm].publish(proto.GripperCommand(header=proto.Header(), arm=arm,
                                                                       width_m=action.gripper[0], force_n=action.gripper[1]))  # fmt: skip
@@ -222,16 +233,22 @@ class Task(Service[Config]):
             with self._lock:
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
                 bodies = self._bodies.shapes() if fresh else []
+        made: list[list[proto.Shape]] = []
+
+        def limbs() -> list[proto.Shape]:
+            if not made:
+                made.append([s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)])
+            return made[0]
 
         def shapes() -> list[proto.Shape]:
-            out = [s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)]
+            out = list(limbs())
             if c.strategy == "intent" and bodies:
                 areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
                                         speed_m_s=c.presence_speed_m_s)  # fmt: skip
                 out += area_obstacles(self.layout, areas, height_m=c.predicted_height_m, clearance_m=c.worker_clearance_m)
             return out
 
-        self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s)
+        self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s, watch=limbs if c.watch_horizon_s > 0 else ())
 
     def run(self) -> None:
         period = 1.0 / self.config.decision_hz

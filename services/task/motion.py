@@ -12,6 +12,12 @@ motion is asked without them, as the cell did before it looked at the worker; ``
 ``detours_refused`` count the two outcomes, ``refusals`` the planner's reasons. Straight lines (descents,
 releases, the evasion of AVOID) never take them: they leave or reach a place next to the worker on
 purpose.
+
+Watching (``blocked_ahead``): the next ``watch_horizon_s`` of a running trajectory, from the arm's
+measured joints on, is checked by the planner (its ``check`` query) against the worker's limbs (``around``'s
+``watch`` shapes: not the predicted areas, which the strategy's flags answer), ``watch_clearance_m`` beyond
+the margin; only when a limb comes within ``watch_reach_m`` of the tool's path there (the arm's links
+reach no farther from it). ``hold`` keeps the arm where its joints were last measured.
 """
 
 from __future__ import annotations
@@ -25,9 +31,12 @@ import numpy as np
 
 from common.bus import Bus, BusError
 from common.layout import Layout
-from proto import Header, JointState, Pose, Shape, Trajectory, TrajectoryPoint, topics
-from proto.planning import DOWN_XYZW, IkMode, PlanKind, PlanReply, PlanRequest
-from services.task.core import Plan
+from proto import Header, JointState, Pose, Shape, ShapeKind, Trajectory, TrajectoryPoint, topics
+from proto.planning import DOWN_XYZW, IkMode, PathCheckReply, PathCheckRequest, PlanKind, PlanReply, PlanRequest
+from services.task.core import Goal, Plan
+
+HOLD_S = 0.3
+"""A hold lasts this long; then the cycle asks again, s."""
 
 
 def join_segments(reply: PlanReply) -> Trajectory:
@@ -56,15 +65,19 @@ def join_segments(reply: PlanReply) -> Trajectory:
 class BusMotion:
     """``core.Motion`` through the planner service named ``planner`` in the cell."""
 
-    def __init__(self, bus: Bus, cell: str, planner: str, robot: str, *, timeout_s: float = 2.0, layout: str = "picking-v1"):
+    def __init__(self, bus: Bus, cell: str, planner: str, robot: str, *, timeout_s: float = 2.0, layout: str = "picking-v1",
+                 watch_horizon_s: float = 1.0, watch_clearance_m: float = 0.03, watch_reach_m: float = 0.6):  # fmt: skip
         self.bus = bus
         self.key = topics.key(cell, planner, topics.PLAN)
+        self.check_key = topics.key(cell, planner, topics.CHECK)
         self.timeout_s = timeout_s
+        self.watch_horizon_s, self.watch_clearance_m, self.watch_reach_m = watch_horizon_s, watch_clearance_m, watch_reach_m
         self._robot = robot
         self._layout = layout
         self._kin = None
         self._lock = threading.Lock()
         self._joints: dict[str, np.ndarray] = {}
+        self._joint_names: dict[str, list[str]] = {}
         self.failures = 0
         self._worker: list[Shape] | None = []
         self._worker_of: Callable[[], Sequence[Shape]] = list
@@ -75,19 +88,28 @@ class BusMotion:
         self.refusals: collections.Counter[str] = collections.Counter()
         """Why motions were planned without the worker: the planner's failure kinds."""
         self.last_refusal = ""
+        self._watched: list[Shape] | None = []
+        self._watched_of: Callable[[], Sequence[Shape]] = list
+        self.watch_checks = 0
+        self.watch_blocked = 0
+        self.watch_errors = 0
+        self.last_block = ""
 
     def around(self, shapes: Sequence[Shape] | Callable[[], Sequence[Shape]], clearance_m: float,
-               time_budget_s: float = 0.0) -> None:  # fmt: skip
+               time_budget_s: float = 0.0, *, watch: Sequence[Shape] | Callable[[], Sequence[Shape]] = ()) -> None:  # fmt: skip
         """Plan the next motions around ``shapes`` (the worker; empty: no worker), ``clearance_m`` from
-        them, each search within ``time_budget_s`` (0: the planner's). A callable is called once, when a
-        motion is first asked (most decisions ask for none)."""
+        them, each search within ``time_budget_s`` (0: the planner's), and check running motions against
+        ``watch`` (``blocked_ahead``). A callable is called once, when first needed (most decisions ask
+        for no motion)."""
         self._worker_of = shapes if callable(shapes) else (lambda: shapes)
-        self._worker = None
+        self._watched_of = watch if callable(watch) else (lambda: watch)
+        self._worker = self._watched = None
         self._clearance_m, self._worker_budget_s = float(clearance_m), float(time_budget_s)
 
     def on_joint_state(self, key: str, msg: JointState) -> None:
         with self._lock:
             self._joints[msg.arm] = np.asarray(msg.position_rad, float)
+            self._joint_names[msg.arm] = list(msg.names)
 
     def _ask_around(self, req: PlanRequest) -> Plan:
         if self._worker is None:
@@ -119,10 +141,13 @@ class BusMotion:
             return Plan(None, f"{reply.failure}: {reply.reason}")
         return Plan(join_segments(reply))
 
-    def to_point(self, arm: str, point_m) -> Plan:
+    @staticmethod
+    def _point_request(arm: str, point_m) -> PlanRequest:
         target = Pose(position_m=tuple(float(v) for v in point_m), orientation_xyzw=DOWN_XYZW)
-        return self._ask_around(PlanRequest(header=Header(), arm=arm, kind=PlanKind.POSE, target=target,
-                                            mode=IkMode.POSITION_APPROACH))  # fmt: skip
+        return PlanRequest(header=Header(), arm=arm, kind=PlanKind.POSE, target=target, mode=IkMode.POSITION_APPROACH)
+
+    def to_point(self, arm: str, point_m) -> Plan:
+        return self._ask_around(self._point_request(arm, point_m))
 
     def line(self, arm: str, dz_m: float, dxy_m: tuple[float, float] = (0.0, 0.0)) -> Plan:
         offset = (float(dxy_m[0]), float(dxy_m[1]), float(dz_m))
@@ -130,6 +155,66 @@ class BusMotion:
 
     def home(self, arm: str) -> Plan:
         return self._ask_around(PlanRequest(header=Header(), arm=arm, kind=PlanKind.HOME))
+
+    def around_only(self, arm: str, goal: Goal) -> Plan:
+        kind, point = goal
+        if kind not in ("point", "home") or (kind == "point" and point is None):
+            return Plan(None, f"no motion around the worker to a {kind}")
+        if self._worker is None:
+            self._worker = list(self._worker_of())
+        if not self._worker:
+            return Plan(None, "no worker to plan around")
+        req = self._point_request(arm, point) if kind == "point" else PlanRequest(header=Header(), arm=arm, kind=PlanKind.HOME)
+        req = msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
+                                      time_budget_s=self._worker_budget_s)  # fmt: skip
+        return self._ask(req)
+
+    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float) -> str:
+        pts = trajectory.points
+        if self.watch_horizon_s <= 0 or not pts or from_s >= pts[-1].time_from_start_s:
+            return ""
+        if self._watched is None:
+            self._watched = list(self._watched_of())
+        if not self._watched:
+            return ""
+        with self._lock:
+            q_now = self._joints.get(arm)
+        ahead = [k for k, p in enumerate(pts) if from_s < p.time_from_start_s <= from_s + self.watch_horizon_s]
+        path = ([q_now.tolist()] if q_now is not None else []) + [list(pts[k].position_rad) for k in ahead]
+        if not path:
+            return ""
+        tool = [trajectory.tool_path_m[k] for k in ahead] if len(trajectory.tool_path_m) == len(pts) else []
+        now = self.gripper_position(arm)
+        if now is not None:
+            tool.append(tuple(now))
+        if tool and _farther_than(np.asarray(tool, float), self._watched, self.watch_reach_m):
+            return ""
+        req = PathCheckRequest(header=Header(), arm=arm, path_rad=path, obstacles=self._watched,
+                               obstacle_clearance_m=self.watch_clearance_m)  # fmt: skip
+        try:
+            reply = self.bus.request(self.check_key, req, PathCheckReply, timeout_s=self.timeout_s)
+        except BusError:  # the safety service still stops the arm; the watch only spares it the contact
+            self.watch_errors += 1
+            return ""
+        if not reply.success:
+            self.watch_errors += 1
+            return ""
+        self.watch_checks += 1
+        if reply.clear:
+            return ""
+        self.watch_blocked += 1
+        self.last_block = ", ".join(reply.contacts[:2]) or "blocked"
+        return self.last_block
+
+    def hold(self, arm: str) -> Plan:
+        with self._lock:
+            q, names = self._joints.get(arm), self._joint_names.get(arm)
+        if q is None or not names or len(names) != len(q):
+            return Plan(None, "no joint state to hold at")
+        rest = [0.0] * len(q)
+        points = [TrajectoryPoint(time_from_start_s=t, position_rad=q.tolist(), velocity_rad_s=rest, acceleration_rad_s2=rest)
+                  for t in (0.0, HOLD_S)]  # fmt: skip
+        return Plan(Trajectory(header=Header(), arm=arm, joint_names=names, points=points, planner="hold"))
 
     def gripper_position(self, arm: str) -> np.ndarray | None:
         """The end effector's position in the world from the arm's latest joint state, m."""
@@ -150,3 +235,21 @@ def area_below(p: np.ndarray | None, layout: Layout) -> str | None:
         return None
     area = layout.task_area_of(p)
     return area if layout.area(area).contains_xy(p[0], p[1]) and layout.intent_name(area) in ("A", "B", "C") else None
+
+
+def _farther_than(points_m: np.ndarray, shapes: Sequence[Shape], reach_m: float) -> bool:
+    """Whether every shape lies farther than ``reach_m`` from every point (by its bounding sphere)."""
+    for shape in shapes:
+        c = np.asarray(shape.pose.position_m, float)
+        size = shape.size_m
+        if shape.kind == ShapeKind.CAPSULE:
+            bound = size[0] + size[1]
+        elif shape.kind == ShapeKind.SPHERE:
+            bound = size[0]
+        elif shape.kind == ShapeKind.SEGMENT:
+            bound = size[0] + float(np.linalg.norm(np.asarray(shape.end_m or c, float) - c))
+        else:
+            bound = float(np.linalg.norm(size))
+        if float(np.min(np.linalg.norm(points_m - c, axis=1))) - bound <= reach_m:
+            return False
+    return True

@@ -127,20 +127,17 @@ def test_a_planned_pick_executed_by_the_twin_puts_the_gripper_on_the_target_in_i
     assert np.allclose(planner.end_effector("left", measured).position_m, gripper, atol=1e-4)
 
 
-def test_the_task_plans_around_the_worker_and_without_it_when_it_must(cell_file, supervise, cell_bus, wait_until):
-    """The task's motions over the bus (``services.task.motion.BusMotion``): with the worker in the way,
-    the motion keeps the clearance from it; with the worker on the goal, the same motion is planned
-    without it (the cell still moves, as it did before it looked at the worker) and that is counted."""
-    from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, densify
+def _task_motion(cell_file, supervise, cell_bus, wait_until, **options):
+    """A planner service, and the task's motions through it once it plans from the arms' joint states
+    (both at home, heard by the planner and by the motions as the task's subscription hears them)."""
     from services.task.motion import BusMotion
-    from services.task.worker import capsule
 
     cf = cell_file([PLANNER])
     supervise(cf)
     bus = cell_bus(cf.cell, cf.endpoint, service="task")
     assert wait_until(lambda: topics.alive_key(cf.cell, "planner") in bus.alive(topics.alive_pattern(cf.cell)), 60.0)
     kin = RobotKinematics.load("baxter")
-    motion = BusMotion(bus, cf.cell, "planner", "baxter", timeout_s=10.0)
+    motion = BusMotion(bus, cf.cell, "planner", "baxter", timeout_s=10.0, **options)
     publishers = {arm: bus.publisher(topics.JOINT_STATE, arm) for arm in ("left", "right")}
 
     def home_plan():
@@ -150,6 +147,19 @@ def test_the_task_plans_around_the_worker_and_without_it_when_it_must(cell_file,
         return plan if plan.trajectory is not None else None
 
     assert wait_until(home_plan, 20.0, 0.2), "no plan from the joint states"
+    for arm in publishers:
+        motion.on_joint_state("", _joint_state(kin, arm))
+    return motion, kin
+
+
+def test_the_task_plans_around_the_worker_and_without_it_when_it_must(cell_file, supervise, cell_bus, wait_until):
+    """The task's motions over the bus (``services.task.motion.BusMotion``): with the worker in the way,
+    the motion keeps the clearance from it; with the worker on the goal, the same motion is planned
+    without it (the cell still moves, as it did before it looked at the worker) and that is counted."""
+    from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, densify
+    from services.task.worker import capsule
+
+    motion, kin = _task_motion(cell_file, supervise, cell_bus, wait_until)
     left = kin.arm("left")
     target = np.array([0.35, 0.10, 0.90])
     straight = np.array([left.fk(left.home_rad, world=True).position_m, target])
@@ -182,3 +192,52 @@ def test_the_task_plans_around_the_worker_and_without_it_when_it_must(cell_file,
     assert motion.refusals == {"goal_in_collision": 1}
     motion.around([], clearance)
     assert motion.home("left").trajectory is not None and motion.detours_planned + motion.detours_refused == 3
+
+
+def test_the_task_watches_a_running_motion_against_the_worker(cell_file, supervise, cell_bus, wait_until):
+    """``BusMotion.blocked_ahead`` through the planner's ``check`` query: a motion that a forearm has come
+    across is blocked by it (and named), one the forearm is far from is not, and only the stretch ahead
+    counts; ``around_only`` never falls back to a motion without the worker; ``hold`` stays at the joints."""
+    from services.task.worker import capsule
+
+    motion, kin = _task_motion(cell_file, supervise, cell_bus, wait_until, watch_horizon_s=1.0, watch_clearance_m=0.03)
+    bus = motion.bus
+    left = kin.arm("left")
+    target = np.array([0.35, 0.10, 0.90])
+    traj = motion.to_point("left", target).trajectory  # no worker yet: the straight way
+    assert traj is not None and traj.duration_s > 1.0 and len(traj.tool_path_m) == len(traj.points)
+    tool = np.asarray(traj.tool_path_m)
+    assert motion.blocked_ahead("left", traj, 0.0) == "", "no worker: nothing is watched"
+
+    # A forearm across the tool's path 0.5 s in.
+    k = next(i for i, p in enumerate(traj.points) if p.time_from_start_s >= 0.5)
+    across = capsule("forearm_right", tool[k] - [0.0, 0.12, 0.0], tool[k] + [0.0, 0.12, 0.0], 0.045)
+    motion.around([across], 0.10, 2.0, watch=[across])
+    met = motion.blocked_ahead("left", traj, 0.0)
+    assert "obstacle:forearm_right" in met and met == motion.last_block
+    assert (motion.watch_checks, motion.watch_blocked) == (1, 1)
+    # Past it (the arm's joints there), the stretch ahead is clear.
+    end = traj.points[-1].position_rad
+    motion.on_joint_state("", proto.JointState(header=Header(), arm="left", names=list(left.joint_names), position_rad=end))
+    assert motion.blocked_ahead("left", traj, traj.duration_s - 0.05) == "" and motion.watch_checks == 2
+
+    # A forearm 2 m away is not asked about at all.
+    far = capsule("forearm_right", tool[k] + [2.0, 0.0, 0.0], tool[k] + [2.0, 0.2, 0.0], 0.045)
+    motion.around([far], 0.10, 2.0, watch=[far])
+    assert motion.blocked_ahead("left", traj, 0.0) == "" and motion.watch_checks == 2
+
+    # The hand on the goal: no motion around it, and none without it in its place.
+    hand = capsule("hand_right", target, target, 0.05)
+    motion.around([hand], 0.10, 2.0, watch=[hand])
+    plan = motion.around_only("left", ("point", target))
+    assert plan.trajectory is None and "goal_in_collision" in plan.reason
+
+    held = motion.hold("left").trajectory
+    assert held is not None and [p.position_rad for p in held.points] == [list(end), list(end)]
+    assert held.joint_names == list(left.joint_names) and held.duration_s > 0
+
+    # A check the planner cannot act on is answered with the reason, and the watch counts it.
+    check_key = motion.check_key
+    bad = proto.PathCheckRequest(header=Header(), arm="left", path_rad=[[0.0, 1.0]], obstacles=[hand])
+    reply = bus.request(check_key, bad, proto.PathCheckReply, timeout_s=10.0)
+    assert not reply.success and reply.failure is PlanFailure.INVALID_REQUEST and "7 joint values" in reply.reason

@@ -207,6 +207,46 @@ def test_a_motion_may_end_within_an_obstacles_clearance_but_not_within_the_margi
     assert verdicts == {0.30: (True, True), 0.06: (False, True), 0.005: (False, False)}
 
 
+def test_a_path_check_sees_only_the_obstacles_and_where_the_path_first_meets_them(baxter):
+    """The ``check`` query: a descent to a grasp beside the bench (closer to it than the margin) is clear
+    without obstacles, as is the arm against the other arm; a ball under the grasp blocks the path in the
+    segment that reaches it, within the margin plus the clearance asked for, not beyond."""
+    p, arm = baxter, "right"
+    target = np.array(_pick_target(p, arm))
+    reply = p.plan_pick(arm, target, **_homes(p, arm))
+    assert reply.success, reply.reason
+    descend = [pt.position_rad for pt in reply.segments[1].trajectory.points]
+    tips = [p.end_effector(arm, q).position_m for q in descend]
+
+    def check(obstacles, clearance=0.0, path=descend):
+        return p.check(proto.PathCheckRequest(header=Header(), arm=arm, path_rad=path, obstacles=obstacles,
+                                              obstacle_clearance_m=clearance))  # fmt: skip
+
+    free = check([])
+    assert free.success and free.clear and free.blocked_index == -1 and free.collision_checks == 0
+    # A ball 8 cm below the grasp point, 5 cm from the fingers there: the path's last stretch comes within
+    # the margin (1 cm) and a 5 cm clearance of it.
+    ball = proto.Shape(name="hand_left", group="worker", kind=proto.ShapeKind.SPHERE, size_m=(0.03, 0, 0),
+                       pose=proto.Pose(position_m=tuple(target - [0, 0, 0.08])))  # fmt: skip
+    near = check([ball], 0.05)
+    assert near.success and not near.clear and any("obstacle:hand_left" in c for c in near.contacts)
+    gap_first = _tip_gap(p, arm, descend[near.blocked_index], ball)
+    assert 0 <= near.blocked_index < len(descend) - 1 and gap_first > 0.06 - 1e-3, "blocked within the segment after it"
+    assert _tip_gap(p, arm, descend[near.blocked_index + 1], ball) <= 0.06 + 1e-3
+    assert check([ball], 0.0).clear, "without the clearance it keeps the margin"
+    assert np.linalg.norm(tips[-1] - target) < 1e-3
+    bad = check([ball], -0.1)
+    assert not bad.success and bad.failure is PlanFailure.INVALID_REQUEST and "obstacle_clearance_m" in bad.reason
+    assert not check([], path=[]).success
+
+
+def _tip_gap(p: Planner, arm: str, q, ball: proto.Shape) -> float:
+    """The distance from the arm's links to a ball at ``q``, m."""
+    ob = Obstacle.from_shape(ball)
+    scene = CollisionScene(p.geometry, arm, p.kin.arm("left").home_rad, [ob], margin_m=0.0, robot_pairs=False)
+    return scene.min_distance(np.asarray(q))[0]
+
+
 def test_the_descent_is_a_straight_top_down_line_to_the_target(planner):
     p = planner
     arm = "right"

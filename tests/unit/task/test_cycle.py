@@ -244,3 +244,115 @@ def test_a_target_unseen_under_the_gripper_is_hidden_not_gone():
     run2.c.tick(run2.t + 0.2, ArmView(execution=MOVING, gripper_m=away), [APPLES[1]], set(), set(), run2.m)
     run2.c.tick(run2.t + 0.6, ArmView(execution=MOVING, gripper_m=away), [APPLES[1]], set(), set(), run2.m)
     assert run2.c.reason == "target 1 gone"
+
+
+class WatchingMotion(ScriptedMotion):
+    """ScriptedMotion that also watches: ``blocked`` names the trajectories (by what made them) whose
+    stretch ahead meets the worker; ``around_fails`` makes every motion around the worker fail."""
+
+    def __init__(self):
+        super().__init__()
+        self.blocked: set[str] = set()
+        self.around_fails = False
+
+    def around_only(self, arm, goal):
+        if self.around_fails:
+            self.calls.append(("around_only", arm, goal[0], "failed"))
+            return Plan(None, "goal_in_collision: hand_right")
+        return self._plan("around_only", arm, goal[0])
+
+    def blocked_ahead(self, arm, trajectory, from_s):
+        return "l_wrist / obstacle:hand_right" if trajectory.planner in self.blocked else ""
+
+    def hold(self, arm):
+        return self._plan("hold", arm)
+
+
+def _watched_approach(config: CycleConfig | None = None):
+    """An arm on its way to apple 1, its motion watched; and a way to tick it."""
+    c = ArmCycle("left", L, config=config or CycleConfig())
+    m = WatchingMotion()
+    c.tick(0.0, ArmView(), APPLES, set(), set(), m)
+    assert c.phase == Phase.APPROACH and c.target.object_id == 1 and m.calls[-1][0] == "to_point"
+
+    def tick(t, execution=MOVING, progress=0.2, gripper=None):
+        return c.tick(t, ArmView(execution=execution, progress_s=progress, gripper_m=gripper), APPLES, set(), set(), m)
+
+    return c, m, tick
+
+
+def test_a_running_motion_that_meets_the_worker_is_planned_again_around_it():
+    c, m, tick = _watched_approach()
+    tick(0.1)
+    assert m.calls[-1][0] == "to_point", "a clear stretch ahead changes nothing"
+    m.blocked = {"to_point"}
+    actions = tick(0.2)
+    assert m.calls[-1] == ("around_only", "left", "point") and actions[0].trajectory.planner == "around_only"
+    assert c.phase == Phase.APPROACH and c.target.object_id == 1 and c.watch_replans == 1
+    assert "planned again around the worker" in c.reason and "hand_right" in c.reason
+    tick(0.3, execution=DONE)  # the new motion arrives: on with the pick as before
+    assert c.phase == Phase.DESCEND
+    # Without a progress report (the arm has not started the motion sent) nothing is checked.
+    c2, m2, tick2 = _watched_approach()
+    m2.blocked = {"to_point"}
+    tick2(0.1, progress=None)
+    assert m2.calls[-1][0] == "to_point"
+
+
+def test_an_arm_with_no_way_around_the_worker_holds_then_goes_on_when_the_way_clears():
+    c, m, tick = _watched_approach()
+    m.blocked, m.around_fails = {"to_point"}, True
+    tick(0.2)
+    assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and c.watch_holds == 1
+    assert c.phase == Phase.APPROACH and c.target.object_id == 1 and "holding" in c.reason
+    tick(0.3)  # the hold runs: not checked again
+    assert m.calls[-1][0] == "hold"
+    tick(0.5, execution=DONE)  # the hold ends, still no way around: hold again
+    assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and c.watch_holds == 1
+    m.around_fails = False
+    tick(0.8, execution=DONE)
+    assert m.calls[-1] == ("around_only", "left", "point") and c.phase == Phase.APPROACH and c.target.object_id == 1
+    tick(1.0, execution=DONE)
+    assert c.phase == Phase.DESCEND, "the motion planned after the hold is the approach: it arrived"
+
+
+def test_an_arm_held_longer_than_max_hold_takes_its_motion_as_the_planner_gives_it():
+    c, m, tick = _watched_approach(CycleConfig(max_hold_s=1.0))
+    m.blocked, m.around_fails = {"to_point"}, True
+    tick(0.2)
+    tick(0.6, execution=DONE)
+    assert m.calls[-1][0] == "hold"
+    tick(1.3, execution=DONE)  # held 1.1 s
+    assert m.calls[-1][:2] == ("to_point", "left") and np.allclose(m.calls[-1][2], APPLES[0].centre_m + [0, 0, 0.12])
+    n = len(m.calls)
+    tick(1.4)  # that motion is no longer watched
+    assert len(m.calls) == n and c.phase == Phase.APPROACH
+
+
+def test_a_held_descent_goes_on_with_what_is_left_of_it():
+    c, m, tick = _watched_approach()
+    tick(0.1, execution=DONE)  # above the apple: open the gripper
+    above = APPLES[0].centre_m + [0.0, 0.0, 0.12]
+    tick(1.0, execution=None, gripper=above)  # opened: the descent
+    assert c.phase == Phase.DESCEND and m.calls[-1] == ("line", "left", -0.12)
+    m.blocked = {"line"}
+    tick(1.1, gripper=above - [0, 0, 0.04])
+    assert m.calls[-1][0] == "hold", "a line is not planned around the worker: it holds"
+    assert not any(k[0] == "around_only" for k in m.calls)
+    m.blocked = set()
+    tick(1.5, execution=DONE, gripper=above - [0, 0, 0.04])
+    assert m.calls[-1][:3] == ("line", "left", -0.08) and c.phase == Phase.DESCEND
+    # Held again with 3 mm left: done, the gripper closes.
+    m.blocked = {"line"}
+    tick(1.6, gripper=above - [0, 0, 0.117])
+    actions = tick(2.0, execution=DONE, gripper=above - [0, 0, 0.117])
+    assert [a.gripper[0] for a in actions if a.gripper] == [CycleConfig().closed_width_m]
+
+
+def test_an_unwatched_cycle_never_asks():
+    c = ArmCycle("left", L, config=CycleConfig(watch_worker=False))
+    m = WatchingMotion()
+    m.blocked = {"to_point"}
+    c.tick(0.0, ArmView(), APPLES, set(), set(), m)
+    c.tick(0.1, ArmView(execution=MOVING, progress_s=0.2), APPLES, set(), set(), m)
+    assert [k[0] for k in m.calls] == ["to_point"]

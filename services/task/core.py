@@ -122,6 +122,9 @@ class CycleConfig:
     watch_worker: bool = True
     """Check the running motion against the worker every tick, and plan again around it or hold when they
     meet (the motion's ``blocked_ahead`` says; it watches nothing under the detection strategy)."""
+    blocked_target_s: float = 3.0
+    """An approach that meets the worker with no way around it gives its target up for this long, s: the
+    arm takes another (or goes home) rather than wait beside the worker."""
     max_hold_s: float = 2.0
     """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
     stand still next to the goal)."""
@@ -193,8 +196,14 @@ class ArmCycle:
     """Where the trajectory sent last goes (None: not watched)."""
     _held_since_s: float | None = None
     """Holding for the worker since then (the trajectory sent last is a hold)."""
+    _blocked_until: dict[int, float] = field(default_factory=dict)
+    """Targets the worker's body blocked, and until when they are not taken again, s."""
+    _now_s: float = 0.0
+    _seen: tuple = ((), frozenset(), frozenset())
+    """This tick's apples, occupied areas and apples the other arm has taken."""
     watch_replans: int = 0
     watch_holds: int = 0
+    watch_switches: int = 0
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -252,6 +261,7 @@ class ArmCycle:
                     actions: list[Action]) -> None:  # fmt: skip
         self._after_avoid = False
         gave_up = {i for i, n in self._failures.items() if n >= self.config.max_plan_failures}
+        gave_up |= {i for i, t in self._blocked_until.items() if t > self._now_s}
         target = self._choose(apples, occupied, taken | gave_up)
         if target is None:
             if self.phase != Phase.HOME:
@@ -271,6 +281,8 @@ class ArmCycle:
         new targets keep away from (``CycleConfig.keep_away_m``)."""
         actions: list[Action] = []
         self.avoid_m = tuple(avoid_m)
+        self._now_s = now_s
+        self._seen = (apples, occupied, taken)
         if self._target_gone(now_s, apples, view):
             gone = self.target.object_id
             self.flag = Flag.SWITCH
@@ -434,7 +446,25 @@ class ArmCycle:
                 self.watch_replans += 1
                 self.reason = f"planned again around the worker ({what})"
                 return True
+            if self._switch_blocked(motion, actions, what):
+                return True
         return self._hold(now_s, motion, actions, f"the worker is in the way: {what}")
+
+    def _switch_blocked(self, motion: Motion, actions: list[Action], what: str) -> bool:
+        """On the way to a target that the worker blocks: give it up for ``blocked_target_s`` and take
+        another (or go home); False when the arm is not approaching a target or nothing could be sent."""
+        if self.phase != Phase.APPROACH or self.target is None or self._after_avoid:
+            return False
+        gone = self.target.object_id
+        self._blocked_until[gone] = self._now_s + self.config.blocked_target_s
+        self.target = None
+        self._start_pick(*self._seen, motion, actions)
+        if not actions:
+            return False
+        self.flag = Flag.SWITCH
+        self.watch_switches += 1
+        self.reason = f"target {gone} blocked by the worker ({what})"
+        return True
 
     def _hold(self, now_s: float, motion: Motion, actions: list[Action], why: str) -> bool:
         """Stay where the arm is (the goal kept); False if the arm cannot be held (no joint state)."""
@@ -465,6 +495,8 @@ class ArmCycle:
             plan = motion.line(self.arm, float(left[2]), (float(left[0]), float(left[1])))
         elif patient:
             plan = motion.around_only(self.arm, self._goal)
+            if plan.trajectory is None and self._switch_blocked(motion, actions, plan.reason):
+                return
         else:
             plan = motion.to_point(self.arm, end) if kind == "point" else motion.home(self.arm)
         if plan.trajectory is not None and (not patient or not motion.blocked_ahead(self.arm, plan.trajectory, 0.0)):

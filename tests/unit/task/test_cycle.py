@@ -268,21 +268,27 @@ class WatchingMotion(ScriptedMotion):
         return self._plan("hold", arm)
 
 
-def _watched_approach(config: CycleConfig | None = None):
-    """An arm on its way to apple 1, its motion watched; and a way to tick it."""
+def _watched(config: CycleConfig | None = None, *, full: bool = False):
+    """An arm on its way to apple 1 (``full``: home, its buffer full), its motion watched; and a way to
+    tick it."""
     c = ArmCycle("left", L, config=config or CycleConfig())
+    if full:
+        c.buffer_count = c.buffer_capacity
     m = WatchingMotion()
     c.tick(0.0, ArmView(), APPLES, set(), set(), m)
-    assert c.phase == Phase.APPROACH and c.target.object_id == 1 and m.calls[-1][0] == "to_point"
+    if full:
+        assert c.phase == Phase.BUFFER_FULL and m.calls[-1][0] == "home"
+    else:
+        assert c.phase == Phase.APPROACH and c.target.object_id == 1 and m.calls[-1][0] == "to_point"
 
-    def tick(t, execution=MOVING, progress=0.2, gripper=None):
-        return c.tick(t, ArmView(execution=execution, progress_s=progress, gripper_m=gripper), APPLES, set(), set(), m)
+    def tick(t, execution=MOVING, progress=0.2, gripper=None, apples=APPLES):
+        return c.tick(t, ArmView(execution=execution, progress_s=progress, gripper_m=gripper), apples, set(), set(), m)
 
     return c, m, tick
 
 
 def test_a_running_motion_that_meets_the_worker_is_planned_again_around_it():
-    c, m, tick = _watched_approach()
+    c, m, tick = _watched()
     tick(0.1)
     assert m.calls[-1][0] == "to_point", "a clear stretch ahead changes nothing"
     m.blocked = {"to_point"}
@@ -293,44 +299,62 @@ def test_a_running_motion_that_meets_the_worker_is_planned_again_around_it():
     tick(0.3, execution=DONE)  # the new motion arrives: on with the pick as before
     assert c.phase == Phase.DESCEND
     # Without a progress report (the arm has not started the motion sent) nothing is checked.
-    c2, m2, tick2 = _watched_approach()
+    c2, m2, tick2 = _watched()
     m2.blocked = {"to_point"}
     tick2(0.1, progress=None)
     assert m2.calls[-1][0] == "to_point"
 
 
-def test_an_arm_with_no_way_around_the_worker_holds_then_goes_on_when_the_way_clears():
-    c, m, tick = _watched_approach()
+def test_an_approach_the_worker_blocks_with_no_way_around_takes_another_target_for_a_while():
+    c, m, tick = _watched(CycleConfig(blocked_target_s=3.0))
     m.blocked, m.around_fails = {"to_point"}, True
     tick(0.2)
+    assert m.calls[-2][0] == "around_only" and m.calls[-1][:2] == ("to_point", "left")
+    assert c.target.object_id == 2 and c.flag is Flag.SWITCH and c.watch_switches == 1
+    assert "target 1 blocked by the worker" in c.reason
+    # Apple 2 blocked too: none is left for now, so home.
+    tick(0.4)
+    assert c.target is None and m.calls[-1] == ("home", "left") and c.phase == Phase.HOME
+    # Once blocked_target_s has passed, apple 1 is a target again.
+    tick(2.0, execution=DONE)
+    assert c.target is None
+    tick(3.3, execution=DONE)
+    assert c.target is not None and c.target.object_id == 1 and m.calls[-1][0] == "to_point"
+
+
+def test_an_arm_with_no_way_around_the_worker_holds_then_goes_on_when_the_way_clears():
+    c, m, tick = _watched(full=True)
+    m.blocked, m.around_fails = {"home"}, True
+    tick(0.2)
     assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and c.watch_holds == 1
-    assert c.phase == Phase.APPROACH and c.target.object_id == 1 and "holding" in c.reason
+    assert c.phase == Phase.BUFFER_FULL and "holding" in c.reason
     tick(0.3)  # the hold runs: not checked again
     assert m.calls[-1][0] == "hold"
     tick(0.5, execution=DONE)  # the hold ends, still no way around: hold again
     assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and c.watch_holds == 1
     m.around_fails = False
     tick(0.8, execution=DONE)
-    assert m.calls[-1] == ("around_only", "left", "point") and c.phase == Phase.APPROACH and c.target.object_id == 1
+    assert m.calls[-1] == ("around_only", "left", "home") and c.phase == Phase.BUFFER_FULL
+    n = len(m.calls)
     tick(1.0, execution=DONE)
-    assert c.phase == Phase.DESCEND, "the motion planned after the hold is the approach: it arrived"
+    assert len(m.calls) == n and not c.moving, "home: waiting for the reset"
 
 
 def test_an_arm_held_longer_than_max_hold_takes_its_motion_as_the_planner_gives_it():
-    c, m, tick = _watched_approach(CycleConfig(max_hold_s=1.0))
-    m.blocked, m.around_fails = {"to_point"}, True
+    c, m, tick = _watched(CycleConfig(max_hold_s=1.0), full=True)
+    m.blocked, m.around_fails = {"home"}, True
     tick(0.2)
     tick(0.6, execution=DONE)
     assert m.calls[-1][0] == "hold"
     tick(1.3, execution=DONE)  # held 1.1 s
-    assert m.calls[-1][:2] == ("to_point", "left") and np.allclose(m.calls[-1][2], APPLES[0].centre_m + [0, 0, 0.12])
+    assert m.calls[-1] == ("home", "left")
     n = len(m.calls)
     tick(1.4)  # that motion is no longer watched
-    assert len(m.calls) == n and c.phase == Phase.APPROACH
+    assert len(m.calls) == n and c.phase == Phase.BUFFER_FULL
 
 
 def test_a_held_descent_goes_on_with_what_is_left_of_it():
-    c, m, tick = _watched_approach()
+    c, m, tick = _watched()
     tick(0.1, execution=DONE)  # above the apple: open the gripper
     above = APPLES[0].centre_m + [0.0, 0.0, 0.12]
     tick(1.0, execution=None, gripper=above)  # opened: the descent

@@ -19,7 +19,13 @@ All figures come from the same run on this machine:
   ``median_ms`` and ``p90_ms`` of the whole query, ``path_length_rad`` (median joint-space length of all
   three segments), the median executed ``duration_s``, and ``searched_fraction``, the share of the
   plans whose move needed an OMPL search (the straight joint motion was blocked), with their median
-  ``median_ms_searched``.
+  ``median_ms_searched``;
+- ``path_check``: the task's watch of a running motion (the ``check`` query, ``Planner.check``): the
+  first second of each planned pick's move against a worker standing at the bench's near edge whose
+  hands reach for a point 0-25 cm from the apple at 0.5 m/s (its limbs now and 0.4 s ahead, as the
+  task sends them: ``services.task.worker.body_obstacles``), 3 cm clearance: ``median_ms`` and
+  ``p99_ms`` of a check (what a decision of a moving arm pays), the share found ``blocked``, the
+  median obstacles and collision checks of a query.
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ from services.planner import ik
 from services.planner.collision import CollisionScene, Obstacle
 from services.planner.config import Config
 from services.planner.core import Planner
+from services.safety.config import HumanConfig
+from services.safety.human import HumanTracker
+from services.task.worker import body_obstacles
 
 TARGETS = {"ik_success_rate_min": 0.99, "ik_median_ms_max": 0.5, "planning_median_ms_max": 100.0}
 APPLE_RADIUS_M = 0.035
@@ -138,8 +147,9 @@ def _searched(reply: proto.PlanReply) -> bool:
     return bool(np.any(np.all(v[1:-1] == 0.0, axis=1)))
 
 
-def bench_planning(planner: Planner, n: int, seed: int) -> dict:
-    replies = [planner.plan(req) for req in pick_queries(planner, n, seed)]
+def bench_planning(planner: Planner, n: int, seed: int) -> tuple[dict, list[PlanRequest], list[proto.PlanReply]]:
+    requests = pick_queries(planner, n, seed)
+    replies = [planner.plan(req) for req in requests]
     ok = [r for r in replies if r.success]
     ms = np.array([r.planning_time_s for r in replies]) * 1e3
     searched = [r for r in ok if _searched(r)]
@@ -158,6 +168,56 @@ def bench_planning(planner: Planner, n: int, seed: int) -> dict:
         "median_ms_searched": float(np.median([r.planning_time_s for r in searched]) * 1e3) if searched else None,
         "median_collision_checks": float(np.median([r.collision_checks for r in replies])),
         "failures": failures,
+    }, requests, replies
+
+
+def worker_skeleton(layout, reach_m: np.ndarray) -> proto.Skeleton:
+    """A worker standing at the bench's near edge, both hands at ``reach_m`` (±0.12 m across)."""
+    x0, y0 = layout.worker_stand_xy_m
+    j = {"spine_base": (0.0, 0.0, 1.0), "spine_mid": (0.0, 0.03, 1.2), "spine_shoulder": (0.0, 0.05, 1.4),
+         "neck": (0.0, 0.05, 1.47), "head": (0.0, 0.08, 1.6)}  # fmt: skip
+    for side, sx in (("left", -1.0), ("right", 1.0)):
+        shoulder = np.array([x0 + sx * 0.2, y0 + 0.05, 1.4])
+        wrist = np.asarray(reach_m, float) + [sx * 0.12, 0.0, 0.0]
+        j[f"shoulder_{side}"] = tuple(shoulder - [x0, y0, 0.0])
+        j[f"elbow_{side}"] = tuple((shoulder + wrist) / 2 - [x0, y0, 0.15])
+        for name, ahead in (("wrist", 0.0), ("hand", 0.06), ("hand_tip", 0.12), ("thumb", 0.05)):
+            j[f"{name}_{side}"] = tuple(wrist + [0.0, ahead, 0.0] - [x0, y0, 0.0])
+        for name, z in (("hip", 0.95), ("knee", 0.5), ("ankle", 0.1), ("foot", 0.0)):
+            j[f"{name}_{side}"] = (sx * 0.1, 0.0, z)
+    joints = [proto.SkeletonJoint(name=n, xyz_m=(x0 + p[0], y0 + p[1], p[2])) for n, p in j.items()]
+    return proto.Skeleton(header=Header(), body_id=1, joints=joints)
+
+
+def bench_path_check(planner: Planner, requests: list[PlanRequest], replies: list[proto.PlanReply], seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    ms, blocked, shapes, checks = [], 0, [], []
+    for req, reply in zip(requests, replies, strict=True):
+        if not reply.success:
+            continue
+        move = reply.segments[0].trajectory
+        path = [p.position_rad for p in move.points if p.time_from_start_s <= 1.0]
+        aim = np.asarray(req.target.position_m) + [*rng.uniform(-0.25, 0.25, 2), 0.05]
+        track = HumanTracker(HumanConfig())
+        start = aim - [0.0, 0.05, 0.0]  # 0.1 s ago: 0.5 m/s toward +y
+        track.update(worker_skeleton(planner.kin.layout, start), 0.0)
+        track.update(worker_skeleton(planner.kin.layout, aim), 0.1)
+        worker = body_obstacles(track.shapes(), 0.4)
+        check = proto.PathCheckRequest(header=Header(), arm=req.arm, path_rad=path, obstacles=worker,
+                                       obstacle_clearance_m=0.03)  # fmt: skip
+        answer = planner.check(check)
+        assert answer.success, answer.reason
+        ms.append(answer.check_time_s * 1e3)
+        blocked += not answer.clear
+        shapes.append(len(worker))
+        checks.append(answer.collision_checks)
+    return {
+        "n": len(ms),
+        "median_ms": float(np.median(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "blocked": blocked / len(ms),
+        "median_obstacles": float(np.median(shapes)),
+        "median_collision_checks": float(np.median(checks)),
     }
 
 
@@ -178,9 +238,10 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {**machine_info(), **_versions()},
         "setup_s": setup_s,
         "ik": {arm: bench_ik(planner, arm, n_ik, args.seed + k) for k, arm in enumerate(("left", "right"))},
-        "planning": bench_planning(planner, n_plan, args.seed),
         "targets": TARGETS,
     }
+    report["planning"], requests, replies = bench_planning(planner, n_plan, args.seed)
+    report["path_check"] = bench_path_check(planner, requests, replies, args.seed)
     rows = []
     for arm, f in report["ik"].items():
         for name, g in ((f"IK {arm}: damped LS + restarts" + (", compiled" if f["compiled"] else ""), f),
@@ -191,7 +252,10 @@ def main(argv: list[str] | None = None) -> int:
     pl = report["planning"]
     rows.append({"figure": f"pick planning ({pl['n']} queries, obstacles)", "success_rate": pl["success_rate"],
                  "median_ms": pl["median_ms"], "p90_ms": pl["p90_ms"]})  # fmt: skip
-    print_table(rows, ["figure", "success_rate", "median_ms", "p90_ms", "median_iterations"])
+    pc = report["path_check"]
+    rows.append({"figure": f"path check, 1 s of a move vs the worker ({pc['n']})", "median_ms": pc["median_ms"],
+                 "p99_ms": pc["p99_ms"], "blocked": pc["blocked"]})  # fmt: skip
+    print_table(rows, ["figure", "success_rate", "median_ms", "p90_ms", "p99_ms", "blocked", "median_iterations"])
     if pl["path_length_rad"] is not None:
         searched = pl["median_ms_searched"]
         print(f"planning: median path length {pl['path_length_rad']:.2f} rad, median duration {pl['duration_s']:.2f} s; "

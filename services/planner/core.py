@@ -181,7 +181,8 @@ class Planner:
 
     def check(self, req: PathCheckRequest) -> PathCheckReply:
         """Whether the arm along ``req.path_rad`` keeps clear of ``req.obstacles`` (only them), checked at
-        every configuration and between them every ``recheck_resolution_rad``."""
+        every configuration and between them every ``motion_resolution_rad`` (the search's: the watch of
+        a running motion looks again at every decision)."""
         t0 = time.perf_counter()
         c = self.config
         with self._lock:
@@ -206,7 +207,7 @@ class Planner:
                 other = self._other(arm, [], fallback_home=True)  # not checked: it only fills the model
                 scene = CollisionScene(self.geometry, arm.side, other, obstacles, margin_m=c.collision_margin_m,
                                        robot_pairs=False)  # fmt: skip
-                blocked = _first_blocked(scene, path, c.recheck_resolution_rad)
+                blocked = _first_blocked(scene, path, c.motion_resolution_rad)
                 if blocked is not None:
                     i, q = blocked
                     reply.clear, reply.blocked_index = False, i

@@ -56,10 +56,13 @@ class Config:
     """Under intent, the space over a predicted area up to this height above the bench is kept clear, m."""
     worker_time_budget_s: float = 0.5
     """The path search of a motion around the worker, at most, s (then it is planned without)."""
-    watch_horizon_s: float = 1.0
+    watch_horizon_s: float = 0.6
     """Under tracking and intent, each decision checks this much of every running motion (of its timing,
     s) against the worker's limbs, and the arm plans again around them or holds when the two meet
     (``core``'s watch); 0: running motions are not watched."""
+    watch_worker_horizon_s: float = 0.2
+    """The watch's worker: each limb now and where its measured velocity takes it in this long, s (the arm
+    stops within about 0.1 s of a hold)."""
     watch_clearance_m: float = 0.03
     """A running motion meets the worker when it comes this near its limbs (beyond the planner's margin), m."""
     cycle: CycleConfig = field(default_factory=CycleConfig)
@@ -71,7 +74,8 @@ class Config:
             raise ValueError("decision_hz must be above 0")
         if not self.occupied_margin_m >= 0:
             raise ValueError(f"occupied_margin_m must be >= 0, got {self.occupied_margin_m}")
-        for name in ("worker_clearance_m", "worker_horizon_s", "predicted_height_m", "watch_horizon_s", "watch_clearance_m"):
+        for name in ("worker_clearance_m", "worker_horizon_s", "predicted_height_m", "watch_horizon_s", "watch_clearance_m",
+                     "watch_worker_horizon_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.worker_time_budget_s > 0:

@@ -36,7 +36,7 @@ from typing import Protocol
 import numpy as np
 
 from common.layout import Layout
-from proto import ArmTask, ExecutionState, Flag, Trajectory
+from proto import ArmTask, ExecutionState, Flag, PlanFailure, Trajectory
 
 Goal = tuple[str, "np.ndarray | None"]
 """What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point, or None
@@ -123,8 +123,9 @@ class CycleConfig:
     """Check the running motion against the worker every tick, and plan again around it or hold when they
     meet (the motion's ``blocked_ahead`` says; it watches nothing under the detection strategy)."""
     blocked_target_s: float = 3.0
-    """An approach that meets the worker with no way around it gives its target up for this long, s: the
-    arm takes another (or goes home) rather than wait beside the worker."""
+    """An approach that meets the worker, whose target the worker is at (no motion around the worker
+    ends there), gives the target up for this long, s: the arm takes another (or goes home) rather than
+    wait beside the worker."""
     max_hold_s: float = 2.0
     """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
     stand still next to the goal)."""
@@ -446,14 +447,17 @@ class ArmCycle:
                 self.watch_replans += 1
                 self.reason = f"planned again around the worker ({what})"
                 return True
-            if self._switch_blocked(motion, actions, what):
+            if self._switch_blocked(motion, actions, plan.reason, what):
                 return True
         return self._hold(now_s, motion, actions, f"the worker is in the way: {what}")
 
-    def _switch_blocked(self, motion: Motion, actions: list[Action], what: str) -> bool:
-        """On the way to a target that the worker blocks: give it up for ``blocked_target_s`` and take
-        another (or go home); False when the arm is not approaching a target or nothing could be sent."""
+    def _switch_blocked(self, motion: Motion, actions: list[Action], refusal: str, what: str) -> bool:
+        """On the way to a target the worker is at (no motion around it ends there: the planner's
+        ``refusal``): give it up for ``blocked_target_s`` and take another (or go home); False when the
+        arm is not approaching a target, the worker is only in the way, or nothing could be sent."""
         if self.phase != Phase.APPROACH or self.target is None or self._after_avoid:
+            return False
+        if not refusal.startswith(str(PlanFailure.GOAL_IN_COLLISION)):
             return False
         gone = self.target.object_id
         self._blocked_until[gone] = self._now_s + self.config.blocked_target_s
@@ -495,7 +499,7 @@ class ArmCycle:
             plan = motion.line(self.arm, float(left[2]), (float(left[0]), float(left[1])))
         elif patient:
             plan = motion.around_only(self.arm, self._goal)
-            if plan.trajectory is None and self._switch_blocked(motion, actions, plan.reason):
+            if plan.trajectory is None and self._switch_blocked(motion, actions, plan.reason, plan.reason):
                 return
         else:
             plan = motion.to_point(self.arm, end) if kind == "point" else motion.home(self.arm)

@@ -233,20 +233,16 @@ class Task(Service[Config]):
             with self._lock:
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
                 bodies = self._bodies.shapes() if fresh else []
-        made: list[list[proto.Shape]] = []
-
-        def limbs() -> list[proto.Shape]:
-            if not made:
-                made.append([s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)])
-            return made[0]
-
         def shapes() -> list[proto.Shape]:
-            out = list(limbs())
+            out = [s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)]
             if c.strategy == "intent" and bodies:
                 areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
                                         speed_m_s=c.presence_speed_m_s)  # fmt: skip
                 out += area_obstacles(self.layout, areas, height_m=c.predicted_height_m, clearance_m=c.worker_clearance_m)
             return out
+
+        def limbs() -> list[proto.Shape]:
+            return [s for body in bodies for s in body_obstacles(body, c.watch_worker_horizon_s)]
 
         self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s, watch=limbs if c.watch_horizon_s > 0 else ())
 

@@ -254,11 +254,12 @@ class WatchingMotion(ScriptedMotion):
         super().__init__()
         self.blocked: set[str] = set()
         self.around_fails = False
+        self.refusal = "goal_in_collision: all 60 solutions found were refused (in collision): l_gripper / obstacle:hand_right"
 
     def around_only(self, arm, goal):
         if self.around_fails:
             self.calls.append(("around_only", arm, goal[0], "failed"))
-            return Plan(None, "goal_in_collision: hand_right")
+            return Plan(None, self.refusal)
         return self._plan("around_only", arm, goal[0])
 
     def blocked_ahead(self, arm, trajectory, from_s):
@@ -320,6 +321,10 @@ def test_an_approach_the_worker_blocks_with_no_way_around_takes_another_target_f
     assert c.target is None
     tick(3.3, execution=DONE)
     assert c.target is not None and c.target.object_id == 1 and m.calls[-1][0] == "to_point"
+    # The worker only in the way (no path around it in time), not at the target: the arm holds for it.
+    m.refusal = "no_path: rrtconnect found no collision-free path within 0.48 s"
+    tick(3.4)
+    assert m.calls[-1][0] == "hold" and c.target.object_id == 1 and c.watch_switches == 2
 
 
 def test_an_arm_with_no_way_around_the_worker_holds_then_goes_on_when_the_way_clears():

@@ -207,6 +207,8 @@ class Publisher(Generic[M]):
     ``publish`` stamps the message's header in place: cell, source (this service), sequence number and
     publish time, and the capture time when it is still 0. To pass a received message on, build a new
     one: re-publishing an object keeps its first capture time and takes this service as its source.
+    Thread-safe, and safe while the bus closes: once undeclared, a publish sends nothing (a callback
+    still running as its service stops).
     """
 
     def __init__(self, bus: Bus, key: str, stream: Stream):
@@ -215,6 +217,8 @@ class Publisher(Generic[M]):
         self.sent = 0
         self._bus = bus
         self._seq = 0
+        self._lock = threading.Lock()
+        self._undeclared = False
         sensor = stream.qos is Qos.SENSOR
         settings = dict(
             encoding=zenoh.Encoding("application/msgpack").with_schema(schema_of(stream.type)),
@@ -234,19 +238,25 @@ class Publisher(Generic[M]):
         if type(msg) is not self.stream.type and not isinstance(msg, self.stream.type):
             raise TypeError(f"{self.key} carries {self.stream.type.__name__}, not {type(msg).__name__}")
         header = msg.header  # every top-level message has one (checked by the contract tests)
-        self._seq += 1
-        now = time.time_ns()
-        header.cell_id = self._bus.cell
-        header.source = self._bus.service
-        header.seq = self._seq
-        header.publish_time_ns = now
-        if not header.capture_time_ns:
-            header.capture_time_ns = now
-        self._pub.put(encode(msg))
-        self.sent += 1
+        with self._lock:
+            if self._undeclared:
+                return
+            self._seq += 1
+            now = time.time_ns()
+            header.cell_id = self._bus.cell
+            header.source = self._bus.service
+            header.seq = self._seq
+            header.publish_time_ns = now
+            if not header.capture_time_ns:
+                header.capture_time_ns = now
+            self._pub.put(encode(msg))
+            self.sent += 1
 
     def undeclare(self) -> None:
-        self._pub.undeclare()
+        with self._lock:
+            if not self._undeclared:
+                self._undeclared = True
+                self._pub.undeclare()
 
 
 # --------------------------------------------------------------------------------------------------

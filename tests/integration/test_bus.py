@@ -535,6 +535,39 @@ def test_close_twice_is_safe_and_wakes_readers(bus_pair):
     assert time.monotonic() - t0 < 1.0
 
 
+def test_a_bus_closes_while_another_thread_publishes(make_bus):
+    """A service's callback may still publish as the service stops: the close undeclares the publisher
+    under it and the publish sends nothing, never an error in either thread (before, zenoh's publisher
+    was used from both at once: "Already borrowed")."""
+    for k in range(10):
+        bus = make_bus(f"closing{k}")
+        pub = bus.publisher(topics.JOINT_STATE, "left")
+        errors: list[BaseException] = []
+        started = threading.Event()
+
+        def publish_on():
+            try:
+                i = 0
+                while True:
+                    pub.publish(_joint_state(i, "left"))
+                    i += 1
+                    started.set()
+                    if bus.session.is_closed() and i % 50 == 0:
+                        return
+            except BaseException as exc:  # noqa: BLE001 - whatever it is, the test reports it
+                errors.append(exc)
+
+        thread = threading.Thread(target=publish_on, daemon=True)
+        thread.start()
+        assert started.wait(5.0)
+        bus.close()
+        thread.join(5.0)
+        assert not thread.is_alive() and errors == []
+        sent = pub.sent
+        pub.publish(_joint_state(0, "left"))
+        assert pub.sent == sent, "an undeclared publisher sends nothing"
+
+
 def test_bus_is_a_context_manager(make_bus):
     with make_bus("ctx") as bus:
         assert not bus.session.is_closed()

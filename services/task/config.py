@@ -56,13 +56,17 @@ class Config:
     """Under intent, the space over a predicted area up to this height above the bench is kept clear, m."""
     worker_time_budget_s: float = 0.5
     """The path search of a motion around the worker, at most, s (then it is planned without)."""
-    watch_horizon_s: float = 0.6
+    watch_horizon_s: float = 0.4
     """Under tracking and intent, each decision checks this much of every running motion (of its timing,
     s) against the worker's limbs, and the arm plans again around them or holds when the two meet
-    (``core``'s watch); 0: running motions are not watched."""
-    watch_worker_horizon_s: float = 0.2
-    """The watch's worker: each limb now and where its measured velocity takes it in this long, s (the arm
-    stops within about 0.1 s of a hold)."""
+    (``core``'s watch); 0: running motions are not watched. As far as the arm needs to stop and the next
+    decisions to come, and as long as the worker is looked ahead (``watch_worker_horizon_s``). On 12
+    contact runs a strategy (participants 0-5, 2 runs each), collisions a run, tracking / intent:
+    unwatched 0.75 / 0.42; 0.4 s 0.17 / 0.25; 1 s 0.08 / 0 (the robot's apples the same, 0.8 / 0.4
+    a run), but the default cell in real time then picked no apple in 90 s, three times out of three
+    (0.4 s: 1 and 2; unwatched: 2 and 3); 0.6 s with the worker 0.2 s ahead 0.25 / 0.33."""
+    watch_worker_horizon_s: float = 0.4
+    """The watch's worker: each limb now and where its measured velocity takes it in this long, s."""
     watch_clearance_m: float = 0.03
     """A running motion meets the worker when it comes this near its limbs (beyond the planner's margin), m."""
     cycle: CycleConfig = field(default_factory=CycleConfig)

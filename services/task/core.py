@@ -122,10 +122,12 @@ class CycleConfig:
     watch_worker: bool = True
     """Check the running motion against the worker every tick, and plan again around it or hold when they
     meet (the motion's ``blocked_ahead`` says; it watches nothing under the detection strategy)."""
-    blocked_target_s: float = 3.0
+    blocked_target_s: float = 0.0
     """An approach that meets the worker, whose target the worker is at (no motion around the worker
     ends there), gives the target up for this long, s: the arm takes another (or goes home) rather than
-    wait beside the worker."""
+    hold beside the worker. Off (0) by default: on 12 contact runs a strategy (participants 0-5, 2 runs
+    each) at 3 s it left the collisions as they were (tracking 0.08, intent 0 a run) and cut the robot's
+    apples from 0.8 and 0.4 a run to 0.2 and 0.3."""
     max_hold_s: float = 2.0
     """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
     stand still next to the goal)."""
@@ -455,7 +457,7 @@ class ArmCycle:
         """On the way to a target the worker is at (no motion around it ends there: the planner's
         ``refusal``): give it up for ``blocked_target_s`` and take another (or go home); False when the
         arm is not approaching a target, the worker is only in the way, or nothing could be sent."""
-        if self.phase != Phase.APPROACH or self.target is None or self._after_avoid:
+        if self.phase != Phase.APPROACH or self.target is None or self._after_avoid or self.config.blocked_target_s <= 0:
             return False
         if not refusal.startswith(str(PlanFailure.GOAL_IN_COLLISION)):
             return False

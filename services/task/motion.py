@@ -66,7 +66,7 @@ class BusMotion:
     """``core.Motion`` through the planner service named ``planner`` in the cell."""
 
     def __init__(self, bus: Bus, cell: str, planner: str, robot: str, *, timeout_s: float = 2.0, layout: str = "picking-v1",
-                 watch_horizon_s: float = 1.0, watch_clearance_m: float = 0.03, watch_reach_m: float = 0.6):  # fmt: skip
+                 watch_horizon_s: float = 0.4, watch_clearance_m: float = 0.03, watch_reach_m: float = 0.6):  # fmt: skip
         self.bus = bus
         self.key = topics.key(cell, planner, topics.PLAN)
         self.check_key = topics.key(cell, planner, topics.CHECK)

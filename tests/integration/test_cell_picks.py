@@ -1,5 +1,7 @@
-"""Issue 5's check, as a new user would run it: the default cell, worker and all, for 60 s (of the twin's
-simulated clock), and the recording shows an apple that the robot put into one of its buffers."""
+"""Issue 5's check, as a new user would run it: the default cell, worker and all, for 120 s (of the twin's
+simulated clock), and the recording shows an apple that the robot put into one of its buffers. (60 s
+were enough until the arms held for the worker in the way of their running motions: then 3 of 5 runs
+picked one in 60 s, 3 of 4 in 90 s.)"""
 
 from __future__ import annotations
 
@@ -16,12 +18,12 @@ from tests.fixtures.recording import apples_in_robot_buffers, object_positions
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(700)
 def test_the_default_cell_picks_an_apple_into_a_robot_buffer_next_to_the_worker(tmp_path, free_port):
     done = subprocess.run(
-        [sys.executable, "-m", "common.cli", "up", "deploy/cell.sim.yaml", "--for", "60",
+        [sys.executable, "-m", "common.cli", "up", "deploy/cell.sim.yaml", "--for", "120",
          "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path)],
-        cwd=REPO, capture_output=True, text=True, timeout=330,  # 60 s of simulated time: longer on a busy machine
+        cwd=REPO, capture_output=True, text=True, timeout=600,  # 120 s of simulated time: longer on a busy machine
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     [run] = list(tmp_path.iterdir())

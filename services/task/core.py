@@ -37,11 +37,11 @@ import numpy as np
 
 from common.layout import Layout
 from proto import ArmTask, ExecutionState, Flag, PlanFailure, Trajectory
+from services.task.strategy import Apple, choose_target, corrective_flag
 
 Goal = tuple[str, "np.ndarray | None"]
-"""What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point, or None
-when the gripper's position was not known), world frame, m."""
-from services.task.strategy import Apple, choose_target, corrective_flag
+"""What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point),
+world frame, m."""
 
 
 class Phase(enum.IntEnum):
@@ -246,10 +246,11 @@ class ArmCycle:
 
     def _send_line(self, motion: Motion, view: ArmView, phase: Phase, actions: list[Action], dz_m: float,
                    dxy_m: tuple[float, float] = (0.0, 0.0)) -> bool:  # fmt: skip
-        """A line of ``phase`` from where the arm is, ``dz_m`` up and ``dxy_m`` across."""
+        """A line of ``phase`` from where the arm is, ``dz_m`` up and ``dxy_m`` across (watched when the
+        gripper's position, hence the line's end, is known)."""
         end = None if view.gripper_m is None else np.asarray(view.gripper_m, float) + [dxy_m[0], dxy_m[1], dz_m]
         plan = motion.line(self.arm, dz_m, dxy_m) if any(dxy_m) else motion.line(self.arm, dz_m)
-        return self._send(plan, phase, actions, ("line", end))
+        return self._send(plan, phase, actions, None if end is None else ("line", end))
 
     def _gripper(self, width_m: float, what: str, now_s: float, actions: list[Action]) -> None:
         actions.append(Action(gripper=(width_m, self.config.grip_force_n)))
@@ -489,12 +490,8 @@ class ArmCycle:
         kind, end = self._goal
         patient = now_s - self._held_since_s < self.config.max_hold_s
         if kind == "line":
-            if end is None or view.gripper_m is None:
-                self._held_since_s = None
-                self._arrived(now_s, view, actions)  # nothing left to go by: on, as if it had arrived
-                return
-            left = end - np.asarray(view.gripper_m, float)
-            if float(np.linalg.norm(left)) < self.config.line_done_m:
+            left = end - np.asarray(view.gripper_m, float) if view.gripper_m is not None else np.zeros(3)
+            if float(np.linalg.norm(left)) < self.config.line_done_m:  # done (or, without joints, taken as done)
                 self._held_since_s = None
                 self._arrived(now_s, view, actions)
                 return

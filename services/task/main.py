@@ -233,6 +233,7 @@ class Task(Service[Config]):
             with self._lock:
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
                 bodies = self._bodies.shapes() if fresh else []
+
         def shapes() -> list[proto.Shape]:
             out = [s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)]
             if c.strategy == "intent" and bodies:

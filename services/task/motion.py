@@ -37,11 +37,14 @@ from services.task.core import Goal, Plan
 
 HOLD_S = 0.3
 """A hold lasts this long; then the cycle asks again, s."""
+STILL_S = 0.05
+"""A plan with one point (the arm is where it was sent already) stays there this long, s."""
 
 
 def join_segments(reply: PlanReply) -> Trajectory:
     """The reply's segments one after the other, as one trajectory (a segment's first point, which is the
-    previous one's last, is not repeated)."""
+    previous one's last, is not repeated). A single point (a motion to where the arm is) stays there for
+    ``STILL_S``: an arm executes only trajectories of two points or more."""
     points: list[TrajectoryPoint] = []
     tool: list[tuple[float, float, float]] = []
     offset = 0.0
@@ -57,6 +60,12 @@ def join_segments(reply: PlanReply) -> Trajectory:
                                           velocity_rad_s=p.velocity_rad_s, acceleration_rad_s2=p.acceleration_rad_s2))  # fmt: skip
         if pts:
             offset += pts[-1].time_from_start_s
+    if len(points) == 1:
+        p = points[0]
+        rest = [0.0] * len(p.position_rad)
+        points.append(TrajectoryPoint(time_from_start_s=p.time_from_start_s + STILL_S, position_rad=p.position_rad,
+                                      velocity_rad_s=rest, acceleration_rad_s2=rest))  # fmt: skip
+        tool = tool * 2
     # The tool path goes along only when every segment carried one (it must match the points one to one).
     return Trajectory(header=Header(), arm=reply.arm, joint_names=list(reply.joint_names), points=points,
                       planner=reply.planner, tool_path_m=tool if len(tool) == len(points) else [])  # fmt: skip

@@ -29,3 +29,12 @@ def test_segments_follow_one_another_in_time_and_share_their_joining_point_once(
 def test_a_segment_without_a_tool_path_leaves_the_joined_trajectory_without_one():
     joined = join_segments(_reply(_segment("move", [0.0, 1.0], 0.0), _segment("descend", [0.0, 0.5], 1.0, tool=False)))
     assert len(joined.points) == 3 and joined.tool_path_m == []
+
+
+def test_a_plan_of_one_point_stays_there_for_a_moment():
+    """A motion to where the arm already is (the planner's path has one point): the arm refuses a
+    trajectory of fewer than two points, so it gets the point twice, at rest."""
+    joined = join_segments(_reply(_segment("move", [0.0], 0.3)))
+    assert [p.position_rad for p in joined.points] == [[0.3], [0.3]]
+    assert joined.points[1].time_from_start_s > 0 and joined.points[1].velocity_rad_s == [0.0]
+    assert len(joined.tool_path_m) == 2

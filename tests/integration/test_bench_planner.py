@@ -29,4 +29,7 @@ def test_bench_planner_quick_writes_every_figure(tmp_path):
     assert planning["success_rate"] >= 0.8 and planning["median_ms"] > 0 and planning["path_length_rad"] > 0
     assert set(report["targets"]) == {"ik_success_rate_min", "ik_median_ms_max", "planning_median_ms_max"}
     assert report["machine"]["cpu_count"] and report["robot"] == "baxter"
-    assert "IK left" in done.stdout and "pick planning" in done.stdout
+    check = report["path_check"]
+    assert check["n"] == planning["success_rate"] * planning["n"] and 0 < check["median_ms"] <= check["p99_ms"]
+    assert 0 <= check["blocked"] <= 1 and check["median_obstacles"] > 20, "the worker's limbs, now and ahead"
+    assert "IK left" in done.stdout and "pick planning" in done.stdout and "path check" in done.stdout

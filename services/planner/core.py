@@ -191,14 +191,7 @@ class Planner:
                 if not req.path_rad:
                     raise RequestError("a path check needs at least one configuration in path_rad")
                 path = np.array([self._values(arm, q, f"path_rad[{i}]") for i, q in enumerate(req.path_rad)])
-                if not (math.isfinite(req.obstacle_clearance_m) and req.obstacle_clearance_m >= 0):
-                    raise RequestError(f"obstacle_clearance_m must be >= 0, got {req.obstacle_clearance_m}")
-                obstacles = []
-                for shape in req.obstacles:
-                    try:
-                        obstacles.append(Obstacle.from_shape(shape, req.obstacle_clearance_m))
-                    except ValueError as exc:
-                        raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
+                obstacles = _obstacles(req.obstacles, req.obstacle_clearance_m)
             except RequestError as exc:
                 return PathCheckReply(header=Header(), arm=req.arm, success=False, failure=PlanFailure.INVALID_REQUEST,
                                       reason=str(exc), check_time_s=time.perf_counter() - t0)  # fmt: skip
@@ -232,8 +225,6 @@ class Planner:
             raise RequestError(str(exc)) from None
         start = self._start(arm, req.start_rad)
         other = self._other(arm, req.other_arm_rad, fallback_home=False)
-        if not (math.isfinite(req.obstacle_clearance_m) and req.obstacle_clearance_m >= 0):
-            raise RequestError(f"obstacle_clearance_m must be >= 0, got {req.obstacle_clearance_m}")
         scene = self._scene(arm, other, req.obstacles, req.other_arm_path_rad, req.obstacle_clearance_m)
 
         def fail(failure: PlanFailure, reason: str) -> PlanReply:
@@ -435,12 +426,7 @@ class Planner:
     def _scene(self, arm: ArmKinematics, other: np.ndarray, shapes: Sequence[proto.Shape],
                other_path: Sequence[Sequence[float]], clearance_m: float = 0.0) -> CollisionScene:  # fmt: skip
         c = self.config
-        obstacles: list[Obstacle] = [self.bench] if self.bench is not None else []
-        for shape in shapes:
-            try:
-                obstacles.append(Obstacle.from_shape(shape, clearance_m))
-            except ValueError as exc:
-                raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
+        obstacles = ([self.bench] if self.bench is not None else []) + _obstacles(shapes, clearance_m)
         sweep = None
         if other_path:
             other_arm = self.kin.arms[next(s for s in self.kin.arms if s != arm.side)]
@@ -452,16 +438,28 @@ class Planner:
         )  # fmt: skip
 
 
+def _obstacles(shapes: Sequence[proto.Shape], clearance_m: float) -> list[Obstacle]:
+    """A request's obstacles, each to be kept ``clearance_m`` beyond the margin from."""
+    if not (math.isfinite(clearance_m) and clearance_m >= 0):
+        raise RequestError(f"obstacle_clearance_m must be >= 0, got {clearance_m}")
+    out = []
+    for shape in shapes:
+        try:
+            out.append(Obstacle.from_shape(shape, clearance_m))
+        except ValueError as exc:
+            raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
+    return out
+
+
 def _first_blocked(scene: CollisionScene, path: np.ndarray, resolution_rad: float) -> tuple[int, np.ndarray] | None:
-    """The first configuration of ``path`` that is not valid in ``scene``, in the path's order, with the
-    index of the configuration (or of the segment's start) where it lies; None when none is."""
-    for i, q in enumerate(path):
-        if not scene.valid(q):
-            return i, q
-        if i + 1 < len(path):
-            between = scene.first_invalid(np.vstack([q, path[i + 1]]), resolution_rad)
-            if between is not None:
-                return i, between
+    """The first segment of ``path`` (or its one configuration) not valid in ``scene``, in the path's
+    order: the index of its start and a configuration in collision there; None when the path is free."""
+    if len(path) == 1:
+        return None if scene.valid(path[0]) else (0, path[0])
+    for i in range(len(path) - 1):
+        hit = scene.first_invalid(path[i : i + 2], resolution_rad)
+        if hit is not None:
+            return i, hit
     return None
 
 

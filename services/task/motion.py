@@ -120,12 +120,18 @@ class BusMotion:
             self._joints[msg.arm] = np.asarray(msg.position_rad, float)
             self._joint_names[msg.arm] = list(msg.names)
 
-    def _ask_around(self, req: PlanRequest) -> Plan:
+    def _with_worker(self, req: PlanRequest) -> PlanRequest | None:
+        """``req`` around the worker (its shapes made now if not yet), or None when there is no worker."""
         if self._worker is None:
             self._worker = list(self._worker_of())
-        if self._worker:
-            around = msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
-                                             time_budget_s=self._worker_budget_s)  # fmt: skip
+        if not self._worker:
+            return None
+        return msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
+                                       time_budget_s=self._worker_budget_s)  # fmt: skip
+
+    def _ask_around(self, req: PlanRequest) -> Plan:
+        around = self._with_worker(req)
+        if around is not None:
             try:
                 reply = self.bus.request(self.key, around, PlanReply, timeout_s=self.timeout_s)
             except BusError as exc:  # no planner to answer (it may be starting): asking again would not help
@@ -169,14 +175,9 @@ class BusMotion:
         kind, point = goal
         if kind not in ("point", "home") or (kind == "point" and point is None):
             return Plan(None, f"no motion around the worker to a {kind}")
-        if self._worker is None:
-            self._worker = list(self._worker_of())
-        if not self._worker:
-            return Plan(None, "no worker to plan around")
         req = self._point_request(arm, point) if kind == "point" else PlanRequest(header=Header(), arm=arm, kind=PlanKind.HOME)
-        req = msgspec.structs.replace(req, obstacles=self._worker, obstacle_clearance_m=self._clearance_m,
-                                      time_budget_s=self._worker_budget_s)  # fmt: skip
-        return self._ask(req)
+        around = self._with_worker(req)
+        return Plan(None, "no worker to plan around") if around is None else self._ask(around)
 
     def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float) -> str:
         pts = trajectory.points

@@ -25,7 +25,9 @@ All figures come from the same run on this machine:
   hands reach for a point 0-25 cm from the apple at 0.5 m/s (its limbs now and 0.4 s ahead, as the
   task sends them: ``services.task.worker.body_obstacles``), 3 cm clearance: ``median_ms`` and
   ``p99_ms`` of a check (what a decision of a moving arm pays), the share found ``blocked``, the
-  median obstacles and collision checks of a query.
+  median obstacles and collision checks of a query; each query also without the bounding capsules
+  (``exact``: the exact test at every configuration), its ``median_ms`` and ``p99_ms``, the ratio of
+  the medians (``speedup_vs_exact``) and whether the two gave the same answers (``same_answers``).
 """
 
 from __future__ import annotations
@@ -191,7 +193,7 @@ def worker_skeleton(layout, reach_m: np.ndarray) -> proto.Skeleton:
 
 def bench_path_check(planner: Planner, requests: list[PlanRequest], replies: list[proto.PlanReply], seed: int) -> dict:
     rng = np.random.default_rng(seed)
-    ms, blocked, shapes, checks = [], 0, [], []
+    ms, exact_ms, blocked, shapes, checks, same = [], [], 0, [], [], True
     for req, reply in zip(requests, replies, strict=True):
         if not reply.success:
             continue
@@ -205,9 +207,11 @@ def bench_path_check(planner: Planner, requests: list[PlanRequest], replies: lis
         worker = body_obstacles(track.shapes(), 0.4)
         check = proto.PathCheckRequest(header=Header(), arm=req.arm, path_rad=path, obstacles=worker,
                                        obstacle_clearance_m=0.03)  # fmt: skip
-        answer = planner.check(check)
-        assert answer.success, answer.reason
+        answer, exact = planner.check(check), planner.check(check, bounds=False)
+        assert answer.success and exact.success, answer.reason or exact.reason
         ms.append(answer.check_time_s * 1e3)
+        exact_ms.append(exact.check_time_s * 1e3)
+        same &= (answer.clear, answer.blocked_index, answer.contacts) == (exact.clear, exact.blocked_index, exact.contacts)
         blocked += not answer.clear
         shapes.append(len(worker))
         checks.append(answer.collision_checks)
@@ -218,6 +222,9 @@ def bench_path_check(planner: Planner, requests: list[PlanRequest], replies: lis
         "blocked": blocked / len(ms),
         "median_obstacles": float(np.median(shapes)),
         "median_collision_checks": float(np.median(checks)),
+        "exact": {"median_ms": float(np.median(exact_ms)), "p99_ms": float(np.percentile(exact_ms, 99))},
+        "speedup_vs_exact": float(np.median(exact_ms) / np.median(ms)),
+        "same_answers": bool(same),
     }
 
 
@@ -255,6 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     pc = report["path_check"]
     rows.append({"figure": f"path check, 1 s of a move vs the worker ({pc['n']})", "median_ms": pc["median_ms"],
                  "p99_ms": pc["p99_ms"], "blocked": pc["blocked"]})  # fmt: skip
+    rows.append({"figure": "the same, exact test everywhere", "median_ms": pc["exact"]["median_ms"],
+                 "p99_ms": pc["exact"]["p99_ms"]})  # fmt: skip
     print_table(rows, ["figure", "success_rate", "median_ms", "p90_ms", "p99_ms", "blocked", "median_iterations"])
     if pl["path_length_rad"] is not None:
         searched = pl["median_ms_searched"]
@@ -262,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{pl['searched_fraction']:.0%} needed a search"
               + (f" (median {searched:.1f} ms)" if searched is not None else ""))  # fmt: skip
     print(f"planning failures: {pl['failures'] or 'none'}")
+    print(f"path check: {pc['speedup_vs_exact']:.1f}x faster with the bounding capsules than exact everywhere "
+          f"(medians, this run); same answers: {'yes' if pc['same_answers'] else 'NO'}")
     for arm, f in report["ik"].items():
         print(f"IK {arm}: {f['speedup_vs_python']:.1f}x faster than the same steps in Python, "
               f"{f['speedup_vs_baseline']:.1f}x faster than the baseline (medians, this run)")

@@ -20,6 +20,10 @@ Obstacles are world-frame boxes, spheres and capsules (``Obstacle``, or ``proto.
 the layout is one (a solid block from the floor to its top). The other arm is held at a configuration,
 or swept along a path: a copy of its links at each configuration of the path, densified to
 ``sweep_resolution_rad``, so that the planned arm avoids every place the other arm will pass.
+
+A path checked against obstacles only (the task's watch of a running motion) is first tested with
+bounding capsules of the arm's links (``ArmBounds``, all configurations at once in numpy): the exact
+test runs only at the configurations where a capsule comes near an obstacle.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import math
 import os
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +46,7 @@ import pinocchio as pin
 
 import proto
 from services.planner.kinematics import Pose, RobotKinematics
+from services.safety.geometry import closest_segment_points
 from twin.robots import ARM_SIDES, cache_dir
 
 log = logging.getLogger("hrcell.planner")
@@ -268,15 +273,19 @@ def _write_json(path: Path, obj: object) -> None:
 def densify(path: np.ndarray, resolution_rad: float) -> np.ndarray:
     """A piecewise-linear joint path with extra points so that consecutive ones are at most
     ``resolution_rad`` apart (Euclidean joint distance); the original points are kept."""
+    return densify_segments(path, resolution_rad)[0]
+
+
+def densify_segments(path: np.ndarray, resolution_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """``densify``'s configurations, and for each the index of the segment of ``path`` it lies on (a
+    point of the path belongs to the segment it ends, the first to the first)."""
     path = np.atleast_2d(np.asarray(path, dtype=float))
-    if len(path) < 2:
-        return path
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
-        n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / resolution_rad)))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(a + t * (b - a))
-    return np.vstack(out)
+    step = np.diff(path, axis=0)
+    n = np.maximum(1, np.ceil(np.linalg.norm(step, axis=1) / resolution_rad)).astype(int)
+    segment = np.repeat(np.arange(len(n)), n)
+    fraction = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + 1) / np.repeat(n, n)
+    configurations = np.vstack([path[:1], path[segment] + fraction[:, None] * step[segment]])
+    return configurations, np.concatenate([[0], segment]).astype(int)
 
 
 class CollisionScene:
@@ -474,6 +483,151 @@ class CollisionScene:
                 if not self.valid(q, exact=exact):
                     return q
         return None
+
+
+# --------------------------------------------------------------------------------------------------
+# A quick clearance test: bounding capsules
+
+
+def _bounding_capsule(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float]:
+    """The ends (in the geometry's frame) and radius of a capsule that holds ``geometry``: a cylinder's or
+    capsule's own axis and radius; a box's longest axis and the radius of its cross-section's corners; a
+    sphere, or anything else its bounding sphere."""
+    z = np.array([0.0, 0.0, 1.0])
+    if isinstance(geometry, (coal.Cylinder, coal.Capsule)):
+        return -geometry.halfLength * z, geometry.halfLength * z, float(geometry.radius)
+    if isinstance(geometry, coal.Box):
+        half = np.asarray(geometry.halfSide, dtype=float)
+        k = int(np.argmax(half))
+        axis = np.eye(3)[k] * half[k]
+        return -axis, axis, float(np.linalg.norm(np.delete(half, k)))
+    if isinstance(geometry, coal.Sphere):
+        return np.zeros(3), np.zeros(3), float(geometry.radius)
+    geometry.computeLocalAABB()
+    centre = np.asarray(geometry.aabb_center, dtype=float)
+    return centre, centre, float(geometry.aabb_radius)
+
+
+def shape_capsules(shapes: Sequence[proto.Shape], frame: pin.SE3) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Capsules that hold each obstacle shape, in the frame ``frame`` takes world points to: ends (n, 3)
+    and (n, 3), radii (n,), m; a sphere is a capsule of no length, a box its bounding sphere. None when a
+    shape is not a valid obstacle (``Obstacle.from_shape`` says why)."""
+    n = len(shapes)
+    kinds = [s.kind for s in shapes]
+    size = np.array([s.size_m for s in shapes], dtype=float).reshape(n, 3)
+    centre = np.array([s.pose.position_m for s in shapes], dtype=float).reshape(n, 3)
+    quat = np.array([s.pose.orientation_xyzw for s in shapes], dtype=float).reshape(n, 4)
+    box = np.array([k == proto.ShapeKind.BOX for k in kinds], dtype=bool)
+    capsule = np.array([k == proto.ShapeKind.CAPSULE for k in kinds], dtype=bool)
+    sphere = np.array([k == proto.ShapeKind.SPHERE for k in kinds], dtype=bool)
+    norm = np.linalg.norm(quat, axis=1)
+    need = np.where(box, 3, np.where(capsule, 2, 1))
+    sized = np.all((size > 0) | (np.arange(3) >= need[:, None]), axis=1)
+    ok = (box | capsule | sphere) & sized & np.all(np.isfinite(size), axis=1) & np.all(np.isfinite(centre), axis=1)
+    ok &= np.isfinite(norm) & (norm >= 1e-9)
+    if not np.all(ok):
+        return None
+    x, y, zq, w = (quat / norm[:, None]).T
+    x_axis = np.stack([1 - 2 * (y * y + zq * zq), 2 * (x * y + zq * w), 2 * (x * zq - y * w)], axis=1)
+    half = np.where(capsule, size[:, 1], 0.0)[:, None] * x_axis
+    radius = np.where(box, np.linalg.norm(size, axis=1), size[:, 0])
+    r, t = np.asarray(frame.rotation), np.asarray(frame.translation)
+    return (centre - half) @ r.T + t, (centre + half) @ r.T + t, radius
+
+
+class ArmBounds:
+    """One arm's collision bodies, each held by a capsule (``_bounding_capsule``), in the base frame at
+    many configurations at once: where every capsule keeps a distance from an obstacle's capsule the
+    bodies keep it too, so the exact test (``CollisionScene``) is needed only at the configurations
+    where one does not.
+
+    The arm's forward kinematics runs on all configurations together, as a chain of its revolute joints
+    (the fixed transforms between them taken from the model with the rest of the robot at home, as
+    ``CollisionScene`` holds it); each body hangs from the last arm joint above it."""
+
+    def __init__(self, robot: RobotGeometry, side: str):
+        model, kin = robot.model, robot.kin.arms[side]
+        if kin.chain is None:
+            raise ValueError(f"{side} arm: {kin.chain_error}")
+        joints = [model.getJointId(n) for n in kin.joint_names]
+        self.axis = kin.chain.axis  # (7, 3), each in its joint's frame
+        q0 = robot.q_full({side: np.zeros(len(joints))})
+        data = model.createData()
+        gdata = pin.GeometryData(robot.geom)
+        pin.updateGeometryPlacements(model, data, robot.geom, gdata, q0)
+        at_zero = [data.oMi[j] for j in joints]
+        self._rel = [at_zero[0]] + [at_zero[k - 1].actInv(at_zero[k]) for k in range(1, len(joints))]
+        ends, joint_of, radii = [], [], []
+        for i in robot.arm_objects[side]:
+            obj = robot.geom.geometryObjects[i]
+            j = obj.parentJoint
+            while j not in joints:
+                j = model.parents[j]
+            k = joints.index(j)
+            m = at_zero[k].actInv(gdata.oMg[i])  # the body in that joint's frame
+            a, b, r = _bounding_capsule(obj.geometry)
+            ends.append([m.rotation @ a + m.translation, m.rotation @ b + m.translation])
+            joint_of.append(k)
+            radii.append(r)
+        self._ends = np.array(ends)  # (bodies, 2, 3) in their joints' frames
+        self._joint_of = np.array(joint_of)
+        self.radius_m = np.array(radii)
+
+    def joint_frames(self, path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rotations (c, 7, 3, 3) and origins (c, 7, 3) of the arm's joints in the base frame at each
+        configuration of ``path`` (c, 7)."""
+        path = np.atleast_2d(np.asarray(path, dtype=float))
+        c, n = path.shape
+        rot, pos = np.empty((c, n, 3, 3)), np.empty((c, n, 3))
+        r, t = np.broadcast_to(np.eye(3), (c, 3, 3)), np.zeros((c, 3))
+        for k in range(n):
+            u = self.axis[k]
+            cross = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+            sin, cos = np.sin(path[:, k])[:, None, None], np.cos(path[:, k])[:, None, None]
+            turn = np.eye(3) + sin * cross + (1.0 - cos) * (cross @ cross)  # Rodrigues, (c, 3, 3)
+            rel = self._rel[k]
+            t = t + r @ rel.translation
+            r = (r @ rel.rotation) @ turn
+            rot[:, k], pos[:, k] = r, t
+        return rot, pos
+
+    def capsules(self, path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bodies' capsule ends at each configuration of ``path`` (c, 7): (c, bodies, 2, 3), base
+        frame; and their radii (bodies,), m."""
+        rot, pos = self.joint_frames(path)
+        r, t = rot[:, self._joint_of], pos[:, self._joint_of]  # (c, bodies, ...)
+        return np.einsum("cbij,bej->cbei", r, self._ends) + t[:, :, None, :], self.radius_m
+
+    def near(self, path: np.ndarray, obstacles: tuple[np.ndarray, np.ndarray, np.ndarray],
+             distance_m: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """Per configuration of ``path``, whether a body's capsule comes within ``distance_m`` of an
+        obstacle capsule (ends, ends, radii from ``shape_capsules``): where False, every body keeps it;
+        and per obstacle whether a capsule comes that near it anywhere (the others are clear all along).
+
+        Bounding spheres narrow the pairs down first: a body's over the whole path against each
+        obstacle's, then the body's at each configuration; the capsules' distance decides the rest."""
+        oa, ob, orad = obstacles
+        ends, rad = self.capsules(path)
+        hit, met = np.zeros(len(ends), dtype=bool), np.zeros(len(orad), dtype=bool)
+        if not len(orad):
+            return hit, met
+        a, b = ends[:, :, 0], ends[:, :, 1]  # (c, bodies, 3)
+        mid, o_mid = (a + b) / 2, (oa + ob) / 2
+        reach = (rad + np.linalg.norm(b[0] - a[0], axis=-1) / 2)[:, None] + orad + np.linalg.norm(ob - oa, axis=-1) / 2 + distance_m
+        centre = mid.mean(axis=0)  # (bodies, 3)
+        spread = np.sqrt(np.max(np.sum((mid - centre) ** 2, axis=-1), axis=0))
+        i, j = np.nonzero(np.linalg.norm(centre[:, None] - o_mid[None], axis=-1) < reach + spread[:, None])
+        if not len(i):
+            return hit, met
+        close = np.linalg.norm(mid[:, i] - o_mid[j], axis=-1) < reach[i, j]  # (c, pairs)
+        c, k = np.nonzero(close)
+        if not len(c):
+            return hit, met
+        seg = closest_segment_points(a[c, i[k]], b[c, i[k]], oa[j[k]], ob[j[k]])
+        within = seg.distance_m < (rad[i[k]] + orad[j[k]] + distance_m)
+        hit[c[within]] = True
+        met[j[k][within]] = True
+        return hit, met
 
 
 class _Sweep:

@@ -40,7 +40,15 @@ from proto import (
 )
 from proto.planning import DOWN_XYZW
 from services.planner import cartesian, ik, ik_compiled, ompl_plan, timing
-from services.planner.collision import CollisionScene, Obstacle, RobotGeometry, bench_obstacle
+from services.planner.collision import (
+    ArmBounds,
+    CollisionScene,
+    Obstacle,
+    RobotGeometry,
+    bench_obstacle,
+    densify_segments,
+    shape_capsules,
+)
 from services.planner.config import Config
 from services.planner.kinematics import ArmKinematics, Pose, RobotKinematics
 
@@ -79,6 +87,8 @@ class Planner:
         self.default_planner = ompl_plan.planner_name(config.planner)
         self.kin = kinematics or RobotKinematics.load(config.robot, config.layout)
         self.geometry = geometry or RobotGeometry(self.kin)
+        # The path check's quick test, for arms that are a chain of revolute joints (the others: exact only).
+        self._bounds = {side: ArmBounds(self.geometry, side) for side, arm in self.kin.arms.items() if arm.chain is not None}
         self.bench = bench_obstacle(self.kin) if config.include_bench else None
         self.ik_options = ik.IkOptions(restarts=config.ik_restarts)
         for arm in self.kin.arms.values():
@@ -179,10 +189,14 @@ class Planner:
         reply.collision_checks = figures.checks
         return reply
 
-    def check(self, req: PathCheckRequest) -> PathCheckReply:
+    def check(self, req: PathCheckRequest, *, bounds: bool = True) -> PathCheckReply:
         """Whether the arm along ``req.path_rad`` keeps clear of ``req.obstacles`` (only them), checked at
         every configuration and between them every ``motion_resolution_rad`` (the search's: the watch of
-        a running motion looks again at every decision)."""
+        a running motion looks again at every decision).
+
+        With ``bounds`` the arm's bounding capsules (``ArmBounds``) are tested against the obstacles' at
+        every configuration first, and the exact test runs only where they come near; without, the exact
+        test runs everywhere (the same answers, slower: the benchmark's comparison)."""
         t0 = time.perf_counter()
         c = self.config
         with self._lock:
@@ -190,22 +204,34 @@ class Planner:
                 arm = self._arm(req.arm)
                 if not req.path_rad:
                     raise RequestError("a path check needs at least one configuration in path_rad")
-                path = np.array([self._values(arm, q, f"path_rad[{i}]") for i, q in enumerate(req.path_rad)])
-                obstacles = _obstacles(req.obstacles, req.obstacle_clearance_m)
+                path = self._path(arm, req.path_rad)
+                _clearance(req.obstacle_clearance_m)
+                quick = shape_capsules(req.obstacles, arm.world_in_base) if bounds and req.obstacles and arm.side in self._bounds else None
+                obstacles = _obstacles(req.obstacles, req.obstacle_clearance_m) if quick is None else None
             except RequestError as exc:
                 return PathCheckReply(header=Header(), arm=req.arm, success=False, failure=PlanFailure.INVALID_REQUEST,
                                       reason=str(exc), check_time_s=time.perf_counter() - t0)  # fmt: skip
             reply = PathCheckReply(header=Header(), arm=arm.side, success=True)
-            if obstacles:
-                other = self._other(arm, [], fallback_home=True)  # not checked: it only fills the model
-                scene = CollisionScene(self.geometry, arm.side, other, obstacles, margin_m=c.collision_margin_m,
-                                       robot_pairs=False)  # fmt: skip
-                blocked = _first_blocked(scene, path, c.motion_resolution_rad)
-                if blocked is not None:
-                    i, q = blocked
-                    reply.clear, reply.blocked_index = False, i
-                    reply.contacts = [f"{a} / {b}" for a, b in scene.collisions(q)]
-                reply.collision_checks = scene.checks
+            if req.obstacles:
+                dense, segment = densify_segments(path, c.motion_resolution_rad)
+                if quick is None:
+                    near = np.ones(len(dense), dtype=bool)
+                else:  # the exact test where the bounds come near, against the obstacles they come near
+                    near, met = self._bounds[arm.side].near(dense, quick, c.collision_margin_m + req.obstacle_clearance_m)
+                    reply.collision_checks = len(dense)
+                    if near.any():
+                        obstacles = _obstacles([s for s, m in zip(req.obstacles, met, strict=True) if m], req.obstacle_clearance_m)
+                scene = None
+                for k in np.flatnonzero(near):
+                    if scene is None:
+                        other = self._other(arm, [], fallback_home=True)  # not checked: it only fills the model
+                        scene = CollisionScene(self.geometry, arm.side, other, obstacles, margin_m=c.collision_margin_m,
+                                               robot_pairs=False)  # fmt: skip
+                    if not scene.valid(dense[k]):
+                        reply.clear, reply.blocked_index = False, int(segment[k])
+                        reply.contacts = [f"{a} / {b}" for a, b in scene.collisions(dense[k])]
+                        break
+                reply.collision_checks += scene.checks if scene is not None else 0
         reply.check_time_s = time.perf_counter() - t0
         return reply
 
@@ -374,6 +400,16 @@ class Planner:
         except ValueError as exc:
             raise RequestError(str(exc)) from None
 
+    def _path(self, arm: ArmKinematics, path: Sequence[Sequence[float]]) -> np.ndarray:
+        """A request's path (c, dof); a RequestError naming the first bad configuration."""
+        try:
+            out = np.array(path, dtype=float)
+        except (TypeError, ValueError):
+            out = None
+        if out is None or out.ndim != 2 or out.shape[1] != arm.dof or not np.all(np.isfinite(out)):
+            return np.array([self._values(arm, q, f"path_rad[{i}]") for i, q in enumerate(path)])
+        return out
+
     def _values(self, arm: ArmKinematics, values: Sequence[float], what: str) -> np.ndarray:
         try:
             return arm.check(values, what)
@@ -438,10 +474,15 @@ class Planner:
         )  # fmt: skip
 
 
-def _obstacles(shapes: Sequence[proto.Shape], clearance_m: float) -> list[Obstacle]:
-    """A request's obstacles, each to be kept ``clearance_m`` beyond the margin from."""
+def _clearance(clearance_m: float) -> float:
     if not (math.isfinite(clearance_m) and clearance_m >= 0):
         raise RequestError(f"obstacle_clearance_m must be >= 0, got {clearance_m}")
+    return clearance_m
+
+
+def _obstacles(shapes: Sequence[proto.Shape], clearance_m: float) -> list[Obstacle]:
+    """A request's obstacles, each to be kept ``clearance_m`` beyond the margin from."""
+    _clearance(clearance_m)
     out = []
     for shape in shapes:
         try:
@@ -449,18 +490,6 @@ def _obstacles(shapes: Sequence[proto.Shape], clearance_m: float) -> list[Obstac
         except ValueError as exc:
             raise RequestError(f"obstacle {shape.name!r}: {exc}") from None
     return out
-
-
-def _first_blocked(scene: CollisionScene, path: np.ndarray, resolution_rad: float) -> tuple[int, np.ndarray] | None:
-    """The first segment of ``path`` (or its one configuration) not valid in ``scene``, in the path's
-    order: the index of its start and a configuration in collision there; None when the path is free."""
-    if len(path) == 1:
-        return None if scene.valid(path[0]) else (0, path[0])
-    for i in range(len(path) - 1):
-        hit = scene.first_invalid(path[i : i + 2], resolution_rad)
-        if hit is not None:
-            return i, hit
-    return None
 
 
 def _ik_failure(res: ik.IkResult, scene: CollisionScene) -> tuple[PlanFailure, str]:

@@ -32,4 +32,6 @@ def test_bench_planner_quick_writes_every_figure(tmp_path):
     check = report["path_check"]
     assert check["n"] == planning["success_rate"] * planning["n"] and 0 < check["median_ms"] <= check["p99_ms"]
     assert 0 <= check["blocked"] <= 1 and check["median_obstacles"] > 20, "the worker's limbs, now and ahead"
+    assert check["same_answers"] is True, "the bounding capsules change no answer"
+    assert check["exact"]["median_ms"] > 0 and check["speedup_vs_exact"] > 0
     assert "IK left" in done.stdout and "pick planning" in done.stdout and "path check" in done.stdout

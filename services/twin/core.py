@@ -54,6 +54,8 @@ FETCH_WAITED_S = 0.003
 """A fetch that took longer than this waited for the renderer: the readout time was too short."""
 WORKER_BUFFER_RADIUS_M = 0.12
 """An apple resting this close (horizontally) to the worker's buffer point is in the worker's tray."""
+ROBOT_PLACE_RADIUS_M = 0.045
+"""An apple this close (horizontally) to a place of the robot's buffers is in that place."""
 LOST_BELOW_M = 0.1
 """An apple this far below the bench top has fallen off it: lost for the run (nobody picks it up)."""
 CONTACT_GAP_S = 0.25  # a contact pair apart this long counts as a new collision when it touches again
@@ -146,6 +148,7 @@ class TwinCore:
         self.worker_waiting = bool(config.worker_waits_for)  # until the start signal (``start_worker``)
         self._start_pending = False
         self._touching: dict[tuple[str, str], int] = {}  # contact pair -> last sim time seen (ns)
+        self._parts: dict[object, tuple[str, str] | None] = {}  # a contact's body -> what it is (_part)
         if config.worker:
             self._add_worker()
 
@@ -167,33 +170,33 @@ class TwinCore:
         over = (np.abs(p[:, 0] - cx) <= sx / 2) & (np.abs(p[:, 1] - cy) <= sy / 2) & (p[:, 2] > layout.table_height_m)
         return p[over]
 
+    def _objects(self) -> tuple[list[int], np.ndarray]:
+        """The objects' ids and their positions (n, 3), m."""
+        objects = self.cell.objects
+        return list(objects), np.array([obj.entity.pose.p for obj in objects.values()], dtype=float).reshape(-1, 3)
+
+    def _in_robot_buffers(self, p: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether each position (n, 3) rests on a place of the robot's buffers."""
+        places = np.array([q[:2] for qs in self.cell.layout.robot_buffers.values() for q in qs], dtype=float).reshape(-1, 2)
+        return np.any(np.linalg.norm(p[:, None, :2] - places[None], axis=-1) < ROBOT_PLACE_RADIUS_M, axis=1)
+
+    def _in_buffers(self, p: np.ndarray) -> np.ndarray:
+        """(n,) bool: in the robot's buffers or the worker's tray."""
+        mine = np.asarray(self.cell.layout.worker_buffer, float)[:2]
+        return self._in_robot_buffers(p) | (np.linalg.norm(p[:, :2] - mine, axis=1) < WORKER_BUFFER_RADIUS_M)
+
     def _available_apples(self) -> dict[str, np.ndarray]:
         layout = self.cell.layout
         held = set(self.held.values())
-        out = {}
-        for oid, obj in self.cell.objects.items():
-            p = np.asarray(obj.entity.pose.p, dtype=float)
-            if oid in held or p[2] > layout.table_height_m + 3 * obj.radius_m or self._in_a_buffer(p):
-                continue
-            # The collaborative areas, and the worker's own (where an apple can end up knocked or dropped).
-            if any(a.contains_xy(p[0], p[1]) for a in layout.areas):
-                out[str(oid)] = p
-        return out
-
-    def _in_a_buffer(self, p: np.ndarray) -> bool:
-        layout = self.cell.layout
-        places = [np.asarray(q) for qs in layout.robot_buffers.values() for q in qs]
-        mine = np.asarray(layout.worker_buffer, float)
-        return any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places) or np.hypot(*(p[:2] - mine[:2])) < WORKER_BUFFER_RADIUS_M
+        ids, p = self._objects()
+        radius = np.array([obj.radius_m for obj in self.cell.objects.values()])
+        free = (p[:, 2] <= layout.table_height_m + 3 * radius) & ~self._in_buffers(p)
+        # The collaborative areas, and the worker's own (where an apple can end up knocked or dropped).
+        return {str(oid): p[k] for k, oid in enumerate(ids)
+                if free[k] and oid not in held and any(a.contains_xy(p[k, 0], p[k, 1]) for a in layout.areas)}  # fmt: skip
 
     def robot_buffer_count(self) -> int:
-        layout = self.cell.layout
-        places = [np.asarray(p) for ps in layout.robot_buffers.values() for p in ps]
-        n = 0
-        for obj in self.cell.objects.values():
-            p = np.asarray(obj.entity.pose.p, dtype=float)
-            n += any(np.hypot(*(p[:2] - q[:2])) < 0.045 for q in places)
-        return n
+        return int(np.count_nonzero(self._in_robot_buffers(self._objects()[1])))
 
     def robot_buffers_full(self) -> bool:
         capacity = sum(len(ps) for ps in self.cell.layout.robot_buffers.values())
@@ -206,14 +209,16 @@ class TwinCore:
         layout = self.cell.layout
         if not self.cell.objects or self.held:
             return False
-        for obj in self.cell.objects.values():
-            p = np.asarray(obj.entity.pose.p, dtype=float)
-            resting = p[2] <= layout.table_height_m + 3 * obj.radius_m
+        _, p = self._objects()
+        radius = np.array([obj.radius_m for obj in self.cell.objects.values()])
+        resting = p[:, 2] <= layout.table_height_m + 3 * radius
+        in_buffers = self._in_buffers(p)
+        for k in range(len(p)):
             # Lost for the run: off the bench, or pushed out of every area (to the robot's side of the
             # bench, say), where nobody picks it.
-            lost = p[2] < layout.table_height_m - LOST_BELOW_M or (
-                resting and not any(a.contains_xy(p[0], p[1]) for a in layout.areas))
-            if not (lost or (resting and self._in_a_buffer(p))):
+            lost = p[k, 2] < layout.table_height_m - LOST_BELOW_M or (
+                resting[k] and not any(a.contains_xy(p[k, 0], p[k, 1]) for a in layout.areas))
+            if not (lost or (resting[k] and in_buffers[k])):
                 return False
         return True
 
@@ -302,11 +307,8 @@ class TwinCore:
     def _empty_robot_buffers(self) -> None:
         """What the worker does before pressing reset in the paper: puts the robot's apples back."""
         layout = self.cell.layout
-        places = [np.asarray(p) for ps in layout.robot_buffers.values() for p in ps]
-        in_buffers = [
-            oid for oid, obj in self.cell.objects.items()
-            if any(np.hypot(*(np.asarray(obj.entity.pose.p)[:2] - q[:2])) < 0.045 for q in places)
-        ]  # fmt: skip
+        ids, p = self._objects()
+        in_buffers = [oid for oid, inside in zip(ids, self._in_robot_buffers(p), strict=True) if inside]
         if not in_buffers:
             return
         areas = tuple(a.name for a in layout.collaborative_areas())
@@ -331,14 +333,23 @@ class TwinCore:
         stamp = 0 if epoch is None else min(epoch + self.sim_time_ns, time.time_ns())
         return Header(frame_id=frame_id, sim_step=self.step_count, capture_time_ns=stamp)
 
+    def _part(self, body) -> tuple[str, str] | None:
+        """A contact's body as ("human", worker link) or ("robot", robot link); None for anything else.
+        Kept per body (the physics hands back the same objects every step)."""
+        part = self._parts.get(body, False)
+        if part is False:
+            name = body.entity.name
+            human = WorkerBody.link_of(name)
+            part = self._parts[body] = ("human", human) if human is not None else ("robot", name) if name in self.robot_links else None
+        return part
+
     def _collisions(self) -> Iterator[Out]:
         for contact in self.scene.get_contacts():
-            a, b = (body.entity.name for body in contact.bodies)
-            human, robot = WorkerBody.link_of(a), b
-            if human is None:
-                human, robot = WorkerBody.link_of(b), a
-            if human is None or robot not in self.robot_links:
+            x, y = contact.bodies
+            first, second = self._part(x), self._part(y)
+            if first is None or second is None or first[0] == second[0]:
                 continue
+            human, robot = (first[1], second[1]) if first[0] == "human" else (second[1], first[1])
             impulse = sum(float(np.linalg.norm(p.impulse)) for p in contact.points)
             if not contact.points:
                 continue

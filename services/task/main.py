@@ -234,8 +234,15 @@ class Task(Service[Config]):
                 fresh = bool(self._skeletons) and now - self._skeletons[-1][0] <= c.skeleton_max_age_s
                 bodies = self._bodies.shapes() if fresh else []
 
+        made: dict[float, list[proto.Shape]] = {}
+
+        def limbs_ahead(horizon_s: float) -> list[proto.Shape]:  # made once a decision for each horizon
+            if horizon_s not in made:
+                made[horizon_s] = [s for body in bodies for s in body_obstacles(body, horizon_s)]
+            return made[horizon_s]
+
         def shapes() -> list[proto.Shape]:
-            out = [s for body in bodies for s in body_obstacles(body, c.worker_horizon_s)]
+            out = list(limbs_ahead(c.worker_horizon_s))
             if c.strategy == "intent" and bodies:
                 areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
                                         speed_m_s=c.presence_speed_m_s)  # fmt: skip
@@ -243,7 +250,7 @@ class Task(Service[Config]):
             return out
 
         def limbs() -> list[proto.Shape]:
-            return [s for body in bodies for s in body_obstacles(body, c.watch_worker_horizon_s)]
+            return limbs_ahead(c.watch_worker_horizon_s)
 
         self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s, watch=limbs if c.watch_horizon_s > 0 else ())
 

@@ -10,7 +10,7 @@ experiment compares strategies on the same people. A run cut off (``max_run_s``)
 one continues the participant's runs. An interrupted experiment (Ctrl-C, a crash) resumes from its
 finished sessions when run again with the same settings (a session interrupted midway is run again);
 other settings in the same folder are refused unless ``--fresh``; ``--report-only`` writes the report of
-what is done.
+what is done (keeping the wall time of the report it replaces).
 """
 
 from __future__ import annotations
@@ -192,7 +192,8 @@ def cmd_picking(args: argparse.Namespace) -> int:
             stop.set()
             print(f"hrcell experiment: interrupted; {len(results)} runs kept in {results_path}; run again to resume", file=sys.stderr)
             return 130
-    summary = summarise(results, settings.identity(), wall_s=None if args.report_only else time.monotonic() - started)
+    wall_s = earlier_wall_s(folder) if args.report_only else time.monotonic() - started
+    summary = summarise(results, settings.identity(), wall_s=wall_s)
     summary["failures"] = failures
     summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
     summary["sessions_planned"] = len(sessions)
@@ -205,6 +206,16 @@ def cmd_picking(args: argparse.Namespace) -> int:
     _print_table(summary)
     print(f"hrcell experiment: report in {folder / 'report.md'}")
     return 1 if failures else 0
+
+
+def earlier_wall_s(folder: Path) -> float | None:
+    """The wall time in the folder's report (the run that made its results: ``--report-only`` writes the
+    report again, with another test, say, and keeps it); None when there is none to read."""
+    try:
+        wall = json.loads((folder / "report.json").read_text()).get("wall_s")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return float(wall) if isinstance(wall, (int, float)) and not isinstance(wall, bool) else None
 
 
 def _print_table(summary: dict) -> None:

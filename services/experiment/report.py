@@ -6,7 +6,8 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
 - ``reduction_vs_X``: 1 - (collisions a run with intent) / (collisions a run with X), means over their
   runs (None when X had none);
 - ``p_value_vs_X``: the two-sided Wilcoxon rank-sum test of intent's collisions per run against X's (as
-  HIP §IV.D), with ``cycle_time_p_value_vs_X`` the same for cycle times;
+  HIP §IV.D; normal approximation, tie-corrected), with ``cycle_time_p_value_vs_X`` the same for cycle
+  times;
 - ``safety_stops``: the same reduction and test for the safety stops (HIP counts its collisions as
   safety stops; with the safety service on, the cell stops before most contacts);
 - unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran;
@@ -27,13 +28,16 @@ TARGETS = {"reduction_vs_tracking_min": 0.38, "reduction_vs_detection_min": 0.70
 
 
 def _ranksum(a: list[float], b: list[float]) -> float | None:
+    """The two-sided Wilcoxon rank-sum (Mann-Whitney) p-value of ``a`` against ``b``: the normal
+    approximation with the variance corrected for ties, which collision counts are full of (most runs
+    have none or one); without the correction (scipy's ``ranksums``) the test is needlessly weak."""
     if not a or not b:
         return None
-    from scipy.stats import ranksums
+    from scipy.stats import mannwhitneyu
 
     if len(set(a) | set(b)) == 1:
         return 1.0  # every value the same: no evidence of a difference
-    return float(ranksums(a, b).pvalue)
+    return float(mannwhitneyu(a, b, alternative="two-sided", method="asymptotic", use_continuity=False).pvalue)
 
 
 def _reduction(ours: list[int], theirs: list[int]) -> float | None:
@@ -177,7 +181,8 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
     lines += [
         "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "
         f"tracking and {100 * t['reduction_vs_detection_min']:.0f}% against detection, p < {t['p_value_max']}, with a median "
-        "cycle time no longer than detection's. p: two-sided Wilcoxon rank-sum over runs.", "",
+        "cycle time no longer than detection's. p: two-sided Wilcoxon rank-sum over runs (normal approximation, "
+        "variance corrected for ties).", "",
         "A collision is a contact episode between the worker and the robot (contacts less than 1 s apart are one); "
         "each holds the arm in a protective stop before it continues. A safety stop is an arm's flag turning to STOP "
         "(stops of an arm less than 1 s apart are one).", "",

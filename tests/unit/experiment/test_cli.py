@@ -29,3 +29,14 @@ def test_the_safety_condition_is_chosen_on_the_command_line_and_the_monitor_is_t
     assert settings_from(parse("--safety", "contact")).safety == "contact"
     with pytest.raises(SystemExit):
         parse("--safety", "none")
+
+
+def test_report_only_keeps_the_wall_time_of_the_report_it_replaces(tmp_path) -> None:
+    from services.experiment.cli import earlier_wall_s
+
+    assert earlier_wall_s(tmp_path) is None, "no report yet"
+    (tmp_path / "report.json").write_text('{"wall_s": 2816.6, "strategies": {}}')
+    assert earlier_wall_s(tmp_path) == 2816.6
+    for text in ('{"wall_s": null}', '{"wall_s": true}', "[1, 2]", "not json"):
+        (tmp_path / "report.json").write_text(text)
+        assert earlier_wall_s(tmp_path) is None, text

@@ -1,4 +1,4 @@
-"""The experiment report: reductions and Wilcoxon rank-sum p-values against hand-computed values, the
+"""The experiment report: reductions and (tie-corrected) Wilcoxon rank-sum p-values against hand-computed values, the
 markdown table and the box plots."""
 
 from __future__ import annotations
@@ -26,11 +26,13 @@ def test_the_reductions_and_p_values_are_those_computed_by_hand():
     assert abs(s["reduction_vs_tracking"] - (1 - 1 / 8)) < 1e-12
     assert abs(s["reduction_vs_detection"] - (1 - 1 / 16)) < 1e-12
     # Rank sum of intent's 4 runs among 8 against tracking: ties 0,0,0 -> 2; 1,1 -> 4.5: R = 10.5;
-    # z = (R - 4 * 9 / 2) / sqrt(4 * 4 * 9 / 12) (no tie correction, as scipy's ranksums).
-    z = (10.5 - 18.0) / math.sqrt(12.0)
+    # z = (R - 4 * 9 / 2) / sqrt(var), var = 4 * 4 / 12 * (9 - sum(t^3 - t) / (8 * 7)) with the ties
+    # 0 x 3, 1 x 2, 2 x 2: sum 24 + 6 + 6.
+    z = (10.5 - 18.0) / math.sqrt(16 / 12 * (9 - 36 / 56))
     assert abs(s["p_value_vs_tracking"] - math.erfc(abs(z) / math.sqrt(2))) < 1e-9
-    # Against detection every intent run is lower: R = 10, z = -8 / sqrt(12).
-    assert abs(s["p_value_vs_detection"] - math.erfc(8 / math.sqrt(12) / math.sqrt(2))) < 1e-9
+    # Against detection every intent run is lower: R = 10; ties 0 x 3, 4 x 2: sum 24 + 6.
+    z = -8 / math.sqrt(16 / 12 * (9 - 30 / 56))
+    assert abs(s["p_value_vs_detection"] - math.erfc(abs(z) / math.sqrt(2))) < 1e-9
     assert s["strategies"]["intent"]["cycle_time_median_s"] == 60.5
     assert s["intent_cycle_time_not_longer_than_detection"] is False  # 60.5 s against 56.5 s
     assert s["perception"] == "oracle"
@@ -51,7 +53,7 @@ def test_the_markdown_report_and_the_box_plots(tmp_path):
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     text = markdown(s, plots)
     assert "| intent | 4 | 4 | 1 | 0.25 |" in text
-    assert "| tracking | 88% | 0.030 |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text
+    assert "| tracking | 88% | 0.025 |" in text and "![collisions](collisions.png)" in text and "10.0 min" in text
     assert "safety: **monitor**" in text  # the settings above predate the choice: they ran the monitor
     contact = markdown(summarise(RESULTS, {**SETTINGS, "safety": "contact"}, wall_s=600.0), plots)
     assert "safety: **contact** (no separation monitor" in contact

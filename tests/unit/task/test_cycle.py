@@ -385,3 +385,45 @@ def test_an_unwatched_cycle_never_asks():
     c.tick(0.0, ArmView(), APPLES, set(), set(), m)
     c.tick(0.1, ArmView(execution=MOVING, progress_s=0.2), APPLES, set(), set(), m)
     assert [k[0] for k in m.calls] == ["to_point"]
+
+
+def test_an_arm_that_would_hold_in_the_workers_way_evades_instead_when_asked_to():
+    """With ``evade_when_held``: the approach meets the worker, no way around, and where the arm stands the
+    worker's limbs reach it: it rises and moves away from the nearest wrist (AVOID's evasion), the pick
+    given up; straight up when the way across is blocked; it holds when every evasion is blocked, when it
+    carries an apple, and without the option."""
+    g = APPLES[0].centre_m + [0.0, 0.0, 0.2]
+    wrist = g + [0.1, 0.0, 0.0]  # on the gripper's +x side: away is -x
+
+    def blocked_approach(config, *, holding=False, blocked=("to_point", "hold")):
+        c, m, _ = _watched(config)
+        m.blocked, m.around_fails = set(blocked), True
+        view = ArmView(execution=MOVING, progress_s=0.2, gripper_m=g, holding=holding)
+        actions = c.tick(0.2, view, APPLES, set(), set(), m, avoid_m=[wrist])
+        return c, m, actions
+
+    c, m, actions = blocked_approach(CycleConfig(evade_when_held=True))
+    assert m.calls[-1] == ("line", "left", 0.12, (-0.1, 0.0)) and actions[-1].trajectory.planner == "line"
+    assert c.target is None and c.phase == Phase.APPROACH and c.watch_evasions == 1 and c.watch_holds == 0
+    assert "out of the worker's way" in c.reason and "hand_right" in c.reason
+    m.blocked = set()
+    for t in (0.6, 0.7):
+        c.tick(t, ArmView(execution=DONE, gripper_m=g + [-0.1, 0.0, 0.12]), APPLES, set(), set(), m, avoid_m=[wrist])
+    assert m.calls[-1][0] == "to_point" and c.target is not None, "out of the way: a new pick"
+
+    class AcrossBlocked(WatchingMotion):
+        def blocked_ahead(self, arm, trajectory, from_s):
+            return "" if self.calls[-1] == ("line", arm, 0.12) else super().blocked_ahead(arm, trajectory, from_s)
+
+    c, m, _ = _watched(CycleConfig(evade_when_held=True))
+    m.__class__ = AcrossBlocked
+    m.blocked, m.around_fails = {"to_point", "hold", "line"}, True
+    c.tick(0.2, ArmView(execution=MOVING, progress_s=0.2, gripper_m=g), APPLES, set(), set(), m, avoid_m=[wrist])
+    assert m.calls[-1] == ("line", "left", 0.12) and c.watch_evasions == 1, "straight up"
+
+    for config, holding, blocked in ((CycleConfig(evade_when_held=True), False, ("to_point", "hold", "line")),
+                                     (CycleConfig(evade_when_held=True), True, ("to_point", "hold")),
+                                     (CycleConfig(), False, ("to_point", "hold"))):  # fmt: skip
+        c, m, actions = blocked_approach(config, holding=holding, blocked=blocked)
+        assert actions[-1].trajectory.planner == "hold" and c.watch_holds == 1 and c.watch_evasions == 0, (config, holding)
+        assert c.target is not None and c.target.object_id == 1

@@ -117,12 +117,6 @@ class CycleConfig:
     """AVOID's evasion rises ``approach_height_m`` and moves this far (horizontally) away from the nearest
     of the worker's wrists, m (HRC-IMC's evasion movement; straight up when no wrist is known, or when
     the way across is blocked)."""
-    evade_when_held: bool = False
-    """Where the watch would hold an arm that is itself in the worker's way (the worker's limbs, as they
-    move, reach it where it stands within the watch's horizon), the arm evades instead, as AVOID does
-    (up ``approach_height_m``, ``evade_m`` away from the nearest wrist, the pick given up), if that line
-    keeps clear of the worker; an arm with an apple, or at the buffer, holds as before. Off by default
-    (not yet measured over a whole experiment)."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
     watch_worker: bool = True
@@ -213,7 +207,6 @@ class ArmCycle:
     watch_replans: int = 0
     watch_holds: int = 0
     watch_switches: int = 0
-    watch_evasions: int = 0
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -459,7 +452,7 @@ class ArmCycle:
                 return True
             if self._switch_blocked(motion, actions, plan.reason, what):
                 return True
-        return self._hold(now_s, view, motion, actions, f"the worker is in the way: {what}")
+        return self._hold(now_s, motion, actions, f"the worker is in the way: {what}")
 
     def _switch_blocked(self, motion: Motion, actions: list[Action], refusal: str, what: str) -> bool:
         """On the way to a target the worker is at (no motion around it ends there: the planner's
@@ -480,40 +473,17 @@ class ArmCycle:
         self.reason = f"target {gone} blocked by the worker ({what})"
         return True
 
-    def _hold(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action], why: str) -> bool:
-        """Stay where the arm is (the goal kept), or with ``evade_when_held`` get out of the worker's way
-        when staying is in it; False if the arm cannot be held (no joint state)."""
+    def _hold(self, now_s: float, motion: Motion, actions: list[Action], why: str) -> bool:
+        """Stay where the arm is (the goal kept); False if the arm cannot be held (no joint state)."""
         plan = motion.hold(self.arm)
         if plan.trajectory is None:
             return False
-        if self.config.evade_when_held:
-            here = motion.blocked_ahead(self.arm, plan.trajectory, 0.0)
-            if here and self._evade(view, motion, actions, here):
-                return True
         since, goal = self._held_since_s, self._goal
         self._send(plan, self.phase, actions)
         self._goal, self._held_since_s = goal, now_s if since is None else since
         self.watch_holds += since is None
         self.reason = f"holding ({why})"
         return True
-
-    def _evade(self, view: ArmView, motion: Motion, actions: list[Action], what: str) -> bool:
-        """AVOID's evasion, if its line keeps clear of the worker (across and up, else straight up), for
-        an arm without an apple on its way to one or home; False when none is sent."""
-        if self.phase not in (Phase.APPROACH, Phase.DESCEND, Phase.HOME) or view.holding or view.gripper_m is None:
-            return False
-        rise, away = self.config.approach_height_m, self._away_from_worker(view)
-        for across in ([away] if away != (0.0, 0.0) else []) + [(0.0, 0.0)]:
-            plan = motion.line(self.arm, rise, across) if any(across) else motion.line(self.arm, rise)
-            if plan.trajectory is None or motion.blocked_ahead(self.arm, plan.trajectory, 0.0):
-                continue
-            end = np.asarray(view.gripper_m, float) + [across[0], across[1], rise]
-            self._send(plan, Phase.APPROACH, actions, ("line", end))
-            self.target, self._after_avoid = None, True
-            self.watch_evasions += 1
-            self.reason = f"out of the worker's way ({what})"
-            return True
-        return False
 
     def _resume(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action]) -> None:
         """A hold ended: the rest of the motion, kept clear of the worker (while ``max_hold_s`` lasts)."""
@@ -535,7 +505,7 @@ class ArmCycle:
         if plan.trajectory is not None and (not patient or not motion.blocked_ahead(self.arm, plan.trajectory, 0.0)):
             self._send(plan, self.phase, actions, self._goal if patient else None)
             return
-        if patient and self._hold(now_s, view, motion, actions, plan.reason or "the worker is in the way"):
+        if patient and self._hold(now_s, motion, actions, plan.reason or "the worker is in the way"):
             return
         # No way on: the motion is given up as a failed plan is (the gripper opens, the pick starts again).
         self._held_since_s = None

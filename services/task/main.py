@@ -82,10 +82,9 @@ class Task(Service[Config]):
         if m.watch_checks or m.watch_errors:
             replans = sum(c.watch_replans for c in self.cycles.values())
             holds = sum(c.watch_holds for c in self.cycles.values())
-            evasions = sum(c.watch_evasions for c in self.cycles.values())
             self.log.info("running motions checked against the worker %d times (%d failed to answer): %d met it (the "
-                          "last: %s); %d planned again around it, %d holds, %d evasions", m.watch_checks, m.watch_errors,
-                          m.watch_blocked, m.last_block or "-", replans, holds, evasions)  # fmt: skip
+                          "last: %s); %d planned again around it, %d holds", m.watch_checks, m.watch_errors,
+                          m.watch_blocked, m.last_block or "-", replans, holds)  # fmt: skip
         for sub in self._subs:
             if sub is not None:
                 sub.close()

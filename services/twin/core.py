@@ -170,10 +170,13 @@ class TwinCore:
         over = (np.abs(p[:, 0] - cx) <= sx / 2) & (np.abs(p[:, 1] - cy) <= sy / 2) & (p[:, 2] > layout.table_height_m)
         return p[over]
 
-    def _objects(self) -> tuple[list[int], np.ndarray]:
-        """The objects' ids and their positions (n, 3), m."""
+    def _objects(self) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """The objects' ids, their positions (n, 3), m, and whether each rests on the bench (n,): its
+        centre no higher than three radii above the top."""
         objects = self.cell.objects
-        return list(objects), np.array([obj.entity.pose.p for obj in objects.values()], dtype=float).reshape(-1, 3)
+        p = np.array([obj.entity.pose.p for obj in objects.values()], dtype=float).reshape(-1, 3)
+        radius = np.array([obj.radius_m for obj in objects.values()], dtype=float)
+        return list(objects), p, p[:, 2] <= self.cell.layout.table_height_m + 3 * radius
 
     def _in_robot_buffers(self, p: np.ndarray) -> np.ndarray:
         """(n,) bool: whether each position (n, 3) rests on a place of the robot's buffers."""
@@ -188,9 +191,8 @@ class TwinCore:
     def _available_apples(self) -> dict[str, np.ndarray]:
         layout = self.cell.layout
         held = set(self.held.values())
-        ids, p = self._objects()
-        radius = np.array([obj.radius_m for obj in self.cell.objects.values()])
-        free = (p[:, 2] <= layout.table_height_m + 3 * radius) & ~self._in_buffers(p)
+        ids, p, resting = self._objects()
+        free = resting & ~self._in_buffers(p)
         # The collaborative areas, and the worker's own (where an apple can end up knocked or dropped).
         return {str(oid): p[k] for k, oid in enumerate(ids)
                 if free[k] and oid not in held and any(a.contains_xy(p[k, 0], p[k, 1]) for a in layout.areas)}  # fmt: skip
@@ -209,9 +211,7 @@ class TwinCore:
         layout = self.cell.layout
         if not self.cell.objects or self.held:
             return False
-        _, p = self._objects()
-        radius = np.array([obj.radius_m for obj in self.cell.objects.values()])
-        resting = p[:, 2] <= layout.table_height_m + 3 * radius
+        _, p, resting = self._objects()
         in_buffers = self._in_buffers(p)
         for k in range(len(p)):
             # Lost for the run: off the bench, or pushed out of every area (to the robot's side of the
@@ -307,7 +307,7 @@ class TwinCore:
     def _empty_robot_buffers(self) -> None:
         """What the worker does before pressing reset in the paper: puts the robot's apples back."""
         layout = self.cell.layout
-        ids, p = self._objects()
+        ids, p, _ = self._objects()
         in_buffers = [oid for oid, inside in zip(ids, self._in_robot_buffers(p), strict=True) if inside]
         if not in_buffers:
             return

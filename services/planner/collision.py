@@ -45,8 +45,8 @@ import numpy as np
 import pinocchio as pin
 
 import proto
+from common.geometry import closest_segment_points
 from services.planner.kinematics import Pose, RobotKinematics
-from services.safety.geometry import closest_segment_points
 from twin.robots import ARM_SIDES, cache_dir
 
 log = logging.getLogger("hrcell.planner")

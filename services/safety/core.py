@@ -33,13 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.geometry import capsule_pairs
 from proto.intent import HandIntent
 from proto.robot import JointState
 from proto.safety import ArmSafety, Flag, SafetyLevel
 from proto.sensors import Skeleton
 from services.safety.config import Config
 from services.safety.force import LevelTracker, distinct_contacts, force_speed_scale, superposed_force, virtual_force
-from services.safety.geometry import capsule_pairs
 from services.safety.human import BadSkeleton, HumanShapes, HumanTracker, check_limbs
 from services.safety.robot import ArmShapes, RobotGeometry
 from services.safety.separation import protective_distance, separation_speed_scale

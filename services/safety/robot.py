@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.geometry import ConvexHull
 from common.layout import Layout
-from services.safety.geometry import ConvexHull
 
 
 def twin_base_pose(layout: Layout, robot_uid: str, spec_base_height_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -89,8 +89,12 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
     folder.mkdir(parents=True, exist_ok=True)
     stored = folder / "settings.json"
     results_path = folder / "results.jsonl"
-    if fresh or not stored.exists():
+    if fresh:
         results_path.unlink(missing_ok=True)
+    if not fresh and not stored.exists() and results_path.exists():  # whose runs they are is unknown: keep them
+        raise SystemExit(f"hrcell experiment: {results_path} has no settings.json beside it, so which experiment its "
+                         "runs belong to is unknown; use --fresh to discard them, or --out for another folder")  # fmt: skip
+    if fresh or not stored.exists():
         stored.write_text(json.dumps(settings.identity(), indent=1) + "\n")
         return []
     before = json.loads(stored.read_text())

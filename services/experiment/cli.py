@@ -91,7 +91,7 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
     results_path = folder / "results.jsonl"
     if fresh:
         results_path.unlink(missing_ok=True)
-    if not fresh and not stored.exists() and results_path.exists():  # whose runs they are is unknown: keep them
+    elif not stored.exists() and results_path.exists():  # whose runs they are is unknown: keep them
         raise SystemExit(f"hrcell experiment: {results_path} has no settings.json beside it, so which experiment its "
                          "runs belong to is unknown; use --fresh to discard them, or --out for another folder")  # fmt: skip
     if fresh or not stored.exists():

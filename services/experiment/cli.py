@@ -10,7 +10,13 @@ experiment compares strategies on the same people. A run cut off (``max_run_s``)
 one continues the participant's runs. An interrupted experiment (Ctrl-C, a crash) resumes from its
 finished sessions when run again with the same settings (a session interrupted midway is run again);
 other settings in the same folder are refused unless ``--fresh``; ``--report-only`` writes the report of
-what is done (keeping the wall time of the report it replaces).
+what is done (keeping the wall time of the report it replaces). An interrupted run writes the report of its
+whole sessions too, and a resumed one adds the wall time of the report it finds to its own, so that the
+report's ``wall_s`` is the experiment's over all its invocations.
+
+``hrcell experiment pool DIR DIR ... --out DIR``: the report of several such folders' runs together (they
+must share the cell, strategies, perception, safety and cut-off), each experiment's own figures beside it;
+the sources are read, never written.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from typing import Any
 
 from common.signals import StopSignal
 from services.experiment.kpi import RunResult
-from services.experiment.report import box_plots, markdown, summarise
+from services.experiment.report import box_plots, markdown, pool, summarise
 from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, run_session
 from services.perception.config import DETECTORS
 
@@ -70,6 +76,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--report-only", action="store_true",
                    help="write the report of the folder's finished sessions, and run nothing (a partial experiment)")
     p.set_defaults(func=cmd_picking)
+    q = verbs.add_parser("pool", help="the report of several experiments' runs together (same cell and conditions)",
+                         description="The report of several picking experiments' runs together: the same tables, "
+                                     "reductions and rank-sum tests over all their runs, each experiment's own beside "
+                                     "them. The folders must share the cell, strategies, perception, safety and "
+                                     "cut-off; they are only read.")  # fmt: skip
+    q.add_argument("folders", nargs="+", metavar="DIR", help="experiment folders (settings.json and results.jsonl each)")
+    q.add_argument("--out", required=True, metavar="DIR", help="the pooled report's folder (report.md, report.json, plots)")
+    q.add_argument("--json", default=None, metavar="PATH", help="write the report's JSON here too")
+    q.set_defaults(func=cmd_pool)
     return exp
 
 
@@ -103,14 +118,30 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
         diff = sorted(k for k in set(before) | set(settings.identity()) if before.get(k) != settings.identity().get(k))
         raise SystemExit(f"hrcell experiment: {folder} holds an experiment with other settings ({', '.join(diff)}); "
                          "use --fresh to discard it, or --out for another folder")  # fmt: skip
+    return _read_results(results_path) if results_path.exists() else []
+
+
+def _read_results(path: Path) -> list[RunResult]:
+    """The runs of a ``results.jsonl``; a line that is not a run is skipped with its reason."""
     results = []
-    if results_path.exists():
-        for n, line in enumerate(results_path.read_text().splitlines(), 1):
-            try:
-                results.append(RunResult(**json.loads(line)))
-            except (ValueError, TypeError) as exc:
-                print(f"hrcell experiment: {results_path}:{n}: skipped ({exc})", file=sys.stderr)
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            results.append(RunResult(**json.loads(line)))
+        except (ValueError, TypeError) as exc:
+            print(f"hrcell experiment: {path}:{n}: skipped ({exc})", file=sys.stderr)
     return results
+
+
+def _kept(results: list[RunResult], settings: Settings, sessions: list[tuple[int, str]]) -> list[RunResult]:
+    """Whole sessions' runs: a session interrupted midway is run again from its last cut-off (a session cut
+    off ends with an unfinished run, and the next one continues)."""
+    kept = []
+    for p, s in sessions:
+        mine = _mine(results, s, p)
+        while mine and mine[-1].finished and len(mine) < settings.runs:
+            mine.pop()
+        kept += mine
+    return kept
 
 
 def _mine(results: list[RunResult], strategy: str, participant: int) -> list[RunResult]:
@@ -135,19 +166,13 @@ def cmd_picking(args: argparse.Namespace) -> int:
         return 2
     results = _load(folder, settings, args.fresh)
     sessions = [(p, s) for p in settings.participants for s in settings.strategies]
-    # Kept: whole sessions' runs (a session cut off ends with an unfinished run; the next one continues).
-    kept = []
-    for p, s in sessions:
-        mine = _mine(results, s, p)
-        while mine and mine[-1].finished and len(mine) < settings.runs:
-            mine.pop()  # a session interrupted midway is run again from its last cut-off
-        kept += mine
-    results = kept
+    results = _kept(results, settings, sessions)
     todo = [(p, s) for p, s in sessions if _complete(results, settings, s, p) is None]
     if args.report_only:
         print(f"hrcell experiment: the report of {len(sessions) - len(todo)} of {len(sessions)} sessions ({len(results)} runs)")
         todo = []
-    elif results:
+    resumed = bool(results) and not args.report_only
+    if resumed:
         print(f"hrcell experiment: resuming in {folder}: {len(sessions) - len(todo)} of {len(sessions)} sessions done")
     total_runs = len(sessions) * settings.runs
     console = [h for h in logging.getLogger().handlers if isinstance(h, logging.StreamHandler)]
@@ -159,6 +184,7 @@ def cmd_picking(args: argparse.Namespace) -> int:
     if not args.report_only:
         results_path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in results))  # only the finished sessions
     failures = []
+    interrupted = False
     with StopSignal(stop):  # SIGTERM as Ctrl-C: the session's cell is stopped, not left running
         try:
             for k, (participant, strategy) in enumerate(todo, 1):
@@ -194,22 +220,60 @@ def cmd_picking(args: argparse.Namespace) -> int:
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
             stop.set()
+            interrupted = True
             print(f"hrcell experiment: interrupted; {len(results)} runs kept in {results_path}; run again to resume", file=sys.stderr)
-            return 130
-    wall_s = earlier_wall_s(folder) if args.report_only else time.monotonic() - started
+            results = _kept(results, settings, sessions)  # the report of the whole sessions, which a resume keeps
+    # A resumed experiment's wall time is its earlier invocations' (the report each leaves, interrupted or
+    # not) and this one's.
+    wall_s = earlier_wall_s(folder) if args.report_only or resumed else None
+    if not args.report_only:
+        wall_s = (wall_s or 0.0) + time.monotonic() - started
     summary = summarise(results, settings.identity(), wall_s=wall_s)
     summary["failures"] = failures
     summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
     summary["sessions_planned"] = len(sessions)
+    _write_report(summary, folder, args.json)
+    print(f"hrcell experiment: report in {folder / 'report.md'}")
+    return 130 if interrupted else 1 if failures else 0
+
+
+def _write_report(summary: dict, folder: Path, json_path: str | None) -> None:
+    """The box plots, ``report.md`` and ``report.json`` in ``folder`` (and the JSON at ``json_path``); the table."""
     summary["plots"] = box_plots(summary, folder)
     (folder / "report.md").write_text(markdown(summary, summary["plots"]))
     text = json.dumps(summary, indent=1) + "\n"
     (folder / "report.json").write_text(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    if json_path:
+        Path(json_path).write_text(text)
     _print_table(summary)
-    print(f"hrcell experiment: report in {folder / 'report.md'}")
-    return 1 if failures else 0
+
+
+def cmd_pool(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    sources = []
+    for folder in map(Path, args.folders):
+        if not (folder / "settings.json").is_file() or not (folder / "results.jsonl").is_file():
+            print(f"hrcell experiment: {folder} is not an experiment folder (settings.json and results.jsonl)", file=sys.stderr)
+            return 2
+        if out.resolve() == folder.resolve():
+            print(f"hrcell experiment: --out {out} is one of the experiments; the pool goes in a folder of its own", file=sys.stderr)
+            return 2
+        try:
+            settings = json.loads((folder / "settings.json").read_text())
+        except ValueError as exc:
+            print(f"hrcell experiment: {folder / 'settings.json'}: {exc}", file=sys.stderr)
+            return 2
+        sources.append((str(folder), settings, _read_results(folder / "results.jsonl")))
+    walls = [earlier_wall_s(Path(name)) for name, _, _ in sources]
+    try:
+        summary = pool(sources, wall_s=sum(walls) if None not in walls else None)  # type: ignore[arg-type]
+    except ValueError as exc:
+        print(f"hrcell experiment: {exc}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    _write_report(summary, out, args.json)
+    print(f"hrcell experiment: the pool of {len(sources)} experiments ({sum(len(r) for _, _, r in sources)} runs) in {out / 'report.md'}")
+    return 0
 
 
 def earlier_wall_s(folder: Path) -> float | None:

@@ -13,6 +13,9 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
 - unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran;
 - ``collision_parts`` and ``collisions_after_correction`` per strategy: where its collisions come from
   (``kpi``: the worker's body part, and whether the arm had just made a corrective motion).
+
+``pool`` reports several experiments of one cell as one (``hrcell experiment pool``): the same summary over
+all their runs, with each experiment's own reductions and p-values beside it in ``pooled_from``.
 """
 
 from __future__ import annotations
@@ -91,6 +94,62 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
     return out
 
 
+POOL_KEYS = ("deploy", "strategies", "perception", "safety", "max_run_s", "lockstep_period_s")
+"""What experiments must share to be pooled: the cell, the strategies, the perception, the safety and the
+cut-off. Participants, runs a participant and seed may differ."""
+
+
+def _setting(settings: dict, key: str):
+    return settings.get(key, "monitor" if key == "safety" else None)  # experiments from before the choice ran the monitor
+
+
+def _same_run(a: RunResult, b: RunResult) -> bool:
+    return (a.collisions, a.contacts, a.safety_stops, a.robot_apples) == (b.collisions, b.contacts, b.safety_stops,
+            b.robot_apples) and abs(a.cycle_time_s - b.cycle_time_s) < 1e-6  # fmt: skip
+
+
+def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | None = None) -> dict:
+    """The summary of several experiments' runs together; ``sources`` are (name, settings, runs) each.
+
+    Raises ``ValueError`` naming the experiment and the settings when they differ in ``POOL_KEYS``. The
+    summary's ``settings`` has the shared ones and the participants of all; ``pooled_from`` lists each
+    experiment with its own summary's figures; ``repeated_runs`` counts the runs that repeat a run of an
+    earlier experiment exactly (same participant, strategy and run number, the same KPIs to the microsecond):
+    lockstep runs with one seed differ only by the planners' wall-time budgets, so some come out alike, and
+    a reader weighing the pooled p-values should know how many."""
+    if len(sources) < 2:
+        raise ValueError("pooling needs two experiments or more")
+    name0, first, _ = sources[0]
+    for name, settings, _ in sources[1:]:
+        diff = [k for k in POOL_KEYS if _setting(settings, k) != _setting(first, k)]
+        if diff:
+            raise ValueError(f"{name} and {name0} differ in {', '.join(diff)}: only experiments of one cell, "
+                             "strategies, perception, safety and cut-off are pooled")  # fmt: skip
+    shared = {k: _setting(first, k) for k in POOL_KEYS}
+    everyone = sorted({p for _, s, _ in sources for p in s["participants"]})
+    runs = [r for _, _, rs in sources for r in rs]
+    out = summarise(runs, {**shared, "participants": everyone}, wall_s=wall_s)
+    out["pooled_from"] = []
+    seen: dict[tuple, list[RunResult]] = {}
+    repeated = 0
+    for name, settings, rs in sources:
+        own = summarise(rs, settings)
+        out["pooled_from"].append({
+            "experiment": name, "participants": list(settings["participants"]), "runs": settings["runs"],
+            "seed": settings["seed"], "runs_done": len(rs),
+            "collisions_mean": {n: st["collisions_mean"] for n, st in own["strategies"].items()},
+            **{k: own[k] for k in ("reduction_vs_tracking", "p_value_vs_tracking", "reduction_vs_detection",
+                                   "p_value_vs_detection")},
+        })  # fmt: skip
+        for r in rs:
+            earlier = seen.setdefault((r.strategy, r.participant, r.run), [])
+            repeated += any(_same_run(r, e) for e in earlier)
+        for r in rs:
+            seen[(r.strategy, r.participant, r.run)].append(r)
+    out["repeated_runs"] = repeated
+    return out
+
+
 def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
     """Box plots of collisions and cycle time per strategy; their paths (none when no run is done)."""
     names = [n for n in summary["strategies"] if summary["strategies"][n]["runs"]]
@@ -119,6 +178,11 @@ def box_plots(summary: dict, out_dir: Path) -> dict[str, str]:
 
 def _fmt(v, spec: str = ".3f") -> str:
     return "n/a" if v is None else format(v, spec)
+
+
+def _p(v) -> str:
+    """A p-value: three decimals, or two significant digits below 0.001 (where 0.000 would hide its size)."""
+    return "n/a" if v is None else format(v, ".3f" if v >= 0.001 else ".1e")
 
 
 def _pct(v) -> str:
@@ -150,15 +214,41 @@ def _origins(summary: dict) -> list[str]:
     return lines + [""]
 
 
+def _pooled_intro(summary: dict) -> list[str]:
+    s, sources = summary["settings"], summary["pooled_from"]
+    lines = [
+        "# Collaborative picking experiments, pooled", "",
+        f"{len(sources)} experiments of one cell reported as one: {len(s['strategies'])} strategies, 10 apples a run, "
+        f"in lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
+        f"**{summary['safety']}** ({SAFETY_TEXT[summary['safety']]}); runs cut off at {s['max_run_s']:.0f} s of "
+        f"simulated time. Each experiment alone:", "",
+        "| experiment | participants x runs | runs done | " + " | ".join(f"{n} collisions / run" for n in s["strategies"])
+        + " | intent vs tracking | p | intent vs detection | p |",
+        "| --- | --- | ---: | " + " | ".join("---:" for _ in s["strategies"]) + " | ---: | ---: | ---: | ---: |",
+    ]  # fmt: skip
+    for src in sources:
+        ps = src["participants"]
+        means = " | ".join(_fmt(src["collisions_mean"].get(n), ".2f") for n in s["strategies"])
+        lines.append(f"| `{src['experiment']}` | {ps[0]}-{ps[-1]} x {src['runs']} (seed {src['seed']}) | {src['runs_done']} | "
+                     f"{means} | {_pct(src['reduction_vs_tracking'])} | {_p(src['p_value_vs_tracking'])} | "
+                     f"{_pct(src['reduction_vs_detection'])} | {_p(src['p_value_vs_detection'])} |")  # fmt: skip
+    lines += ["", f"All of them together ({summary['repeated_runs']} runs repeat an earlier experiment's run of the same "
+              "participant, strategy and number exactly; the others differ, as lockstep runs do through the planners' "
+              "wall-time budgets):", ""]  # fmt: skip
+    return lines
+
+
 def markdown(summary: dict, plots: dict[str, str]) -> str:
     s = summary["settings"]
-    lines = [
+    lines = _pooled_intro(summary) if "pooled_from" in summary else [
         "# Collaborative picking experiment", "",
         f"{len(s['participants'])} simulated participants (twin participants {s['participants'][0]}-{s['participants'][-1]}, "
         f"never seen by the intent model) x {s['runs']} runs x {len(s['strategies'])} strategies, 10 apples a run, in "
         f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
         f"**{summary['safety']}** ({SAFETY_TEXT[summary['safety']]}); runs cut off at "
         f"{s['max_run_s']:.0f} s of simulated time.", "",
+    ]  # fmt: skip
+    lines += [
         "| strategy | runs | finished | collisions (total) | collisions / run (mean) | safety stops / run | "
         "robot apples / run | cycle time median (s) |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
@@ -175,8 +265,8 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
     for other in ("tracking", "detection"):
         red, stops = summary.get(f"reduction_vs_{other}"), summary.get("safety_stops", {})
         sred = stops.get(f"reduction_vs_{other}")
-        lines.append(f"| {other} | {_pct(red)} | {_fmt(summary.get(f'p_value_vs_{other}'))} | {_pct(sred)} | "
-                     f"{_fmt(stops.get(f'p_value_vs_{other}'))} | {_fmt(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
+        lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | {_pct(sred)} | "
+                     f"{_p(stops.get(f'p_value_vs_{other}'))} | {_p(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
     t = summary["targets"]
     lines += [
         "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "
@@ -194,5 +284,6 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         lines += ["", f"**Partial**: {summary['sessions_done']} of {summary['sessions_planned']} sessions (a participant "
                   "with a strategy) are done; `hrcell experiment picking` with the same settings and folder resumes."]
     if summary.get("wall_s") is not None:
-        lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min."]
+        together = " (the experiments' together)" if "pooled_from" in summary else ""
+        lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min{together}."]
     return "\n".join(lines) + "\n"

@@ -49,6 +49,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     assert again.returncode == 0, again.stderr
     assert "3 of 3 sessions done" in again.stdout and "starting the cell" not in again.stdout
     assert json.loads(out.read_text())["strategies"] == report["strategies"]
+    assert json.loads(out.read_text())["wall_s"] >= report["wall_s"], "a resumed run adds the wall time before it"
 
     # --report-only reports what is there and runs nothing.
     only = experiment("--quick", "--report-only", "--out", folder, timeout_s=60.0)
@@ -121,4 +122,6 @@ def test_sigterm_stops_the_session_s_cell_and_keeps_what_is_done(tmp_path: Path)
     assert proc.returncode == 130, out + err
     assert "interrupted" in err and "run again to resume" in err
     assert "failed" not in err  # stopped while its first run had not ended: nothing failed
+    report = json.loads((folder / "report.json").read_text())  # the report of what a resume keeps: nothing yet
+    assert report["sessions_done"] == 0 and report["strategies"]["detection"]["runs"] == 0 and report["wall_s"] > 0
     assert (cell / "run.json").exists() and _processes_of(cell) == []

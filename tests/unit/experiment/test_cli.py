@@ -1,4 +1,5 @@
-"""``hrcell experiment picking``'s command line, parsed into the experiment's settings."""
+"""``hrcell experiment picking``'s command line, parsed into the experiment's settings, and ``hrcell experiment
+pool``'s."""
 
 from __future__ import annotations
 
@@ -61,3 +62,51 @@ def test_runs_without_their_settings_are_kept_and_refused_not_discarded(tmp_path
     # With its settings beside it, the runs are read back.
     results.write_text(line)
     assert [r.strategy for r in _load(tmp_path, settings, fresh=False)] == ["intent"]
+
+
+def pool(*args: str) -> int:
+    parser = argparse.ArgumentParser(prog="hrcell")
+    add_parser(parser.add_subparsers(dest="command"))
+    parsed = parser.parse_args(["experiment", "pool", *args])
+    return parsed.func(parsed)
+
+
+def _experiment(folder, perception: str = "oracle") -> None:
+    import json
+
+    folder.mkdir()
+    settings = settings_from(parse("--participants", "0", "--runs", "1", "--strategies", "tracking,intent",
+                                   "--perception", perception)).identity()  # fmt: skip
+    (folder / "settings.json").write_text(json.dumps(settings))
+    (folder / "results.jsonl").write_text("".join(
+        json.dumps({"strategy": s, "participant": 0, "run": 1, "collisions": c, "contacts": c, "safety_stops": 0,
+                    "cycle_time_s": 24.0, "finished": True}) + "\n" for s, c in (("tracking", 2), ("intent", 1))))  # fmt: skip
+
+
+def test_pool_writes_the_report_of_the_folders_together_and_leaves_them_as_they_were(tmp_path) -> None:
+    import json
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    _experiment(a)
+    _experiment(b)
+    before = {p: p.read_bytes() for p in sorted(tmp_path.rglob("*")) if p.is_file()}
+    assert pool(str(a), str(b), "--out", str(tmp_path / "pool")) == 0
+    assert {p: p.read_bytes() for p in before} == before
+    report = json.loads((tmp_path / "pool" / "report.json").read_text())
+    assert report["strategies"]["intent"]["collisions"] == [1, 1] and report["reduction_vs_tracking"] == 0.5
+    assert [s["experiment"] for s in report["pooled_from"]] == [str(a), str(b)] and report["repeated_runs"] == 2
+    assert (tmp_path / "pool" / "report.md").read_text().startswith("# Collaborative picking experiments, pooled")
+
+
+def test_pool_refuses_what_it_cannot_pool_with_the_reason(tmp_path, capsys) -> None:
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    _experiment(a)
+    _experiment(b, perception="classical")
+    c.mkdir()
+    assert pool(str(a), str(b), "--out", str(tmp_path / "pool")) == 2
+    assert "differ in perception" in capsys.readouterr().err
+    assert pool(str(a), str(c), "--out", str(tmp_path / "pool")) == 2
+    assert "is not an experiment folder" in capsys.readouterr().err
+    assert pool(str(a), str(a), "--out", str(a)) == 2
+    assert "is one of the experiments" in capsys.readouterr().err
+    assert not (tmp_path / "pool").exists()

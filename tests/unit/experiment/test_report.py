@@ -1,12 +1,14 @@
 """The experiment report: reductions and (tie-corrected) Wilcoxon rank-sum p-values against hand-computed values, the
-markdown table and the box plots."""
+markdown table and the box plots; several experiments pooled."""
 
 from __future__ import annotations
 
 import math
 
+import pytest
+
 from services.experiment.kpi import RunResult
-from services.experiment.report import box_plots, markdown, summarise
+from services.experiment.report import box_plots, markdown, pool, summarise
 
 SETTINGS = {"strategies": ["detection", "tracking", "intent"], "participants": [0, 1], "runs": 2, "max_run_s": 300.0,
             "perception": "oracle", "deploy": "deploy/cell.sim.yaml", "seed": 0, "lockstep_period_s": 0.05}
@@ -84,3 +86,40 @@ def test_the_report_says_where_the_collisions_come_from_when_the_runs_kept_it():
     text = markdown(s, {})
     assert "| tracking | 8 | 3 | 6 | 1 | 0 | 1 | 0 |" in text and "| detection | 16 | 7 | 16 | 0 | 0 | 0 | 0 |" in text
     assert "where the collisions come from" not in markdown(summarise(RESULTS, SETTINGS), {}).lower()
+
+
+def test_a_pool_is_the_report_of_all_runs_with_each_experiment_beside_it():
+    again = runs("intent", [1, 0, 0, 0], [59, 62, 58, 61]) + runs("tracking", [2, 1, 3, 2], [60, 63, 59, 64])
+    again += runs("detection", [4, 5, 3, 4], [55, 57, 56, 58])
+    second = {**SETTINGS, "seed": 1}
+    p = pool([("a", SETTINGS, RESULTS), ("b", second, again)], wall_s=1200.0)
+    together = summarise(RESULTS + again, SETTINGS)
+    for key in ("reduction_vs_tracking", "reduction_vs_detection", "p_value_vs_tracking", "p_value_vs_detection"):
+        assert p[key] == together[key], key
+    assert p["strategies"]["intent"]["collisions"] == [0, 1, 0, 0, 1, 0, 0, 0]  # by participant, then run
+    assert p["strategies"]["intent"]["runs"] == 8 and p["settings"]["participants"] == [0, 1]
+    assert [s["experiment"] for s in p["pooled_from"]] == ["a", "b"]
+    assert p["pooled_from"][0]["p_value_vs_tracking"] == summarise(RESULTS, SETTINGS)["p_value_vs_tracking"]
+    assert p["pooled_from"][1]["seed"] == 1 and p["pooled_from"][1]["runs_done"] == 12
+    # Tracking's and detection's runs of b repeat a's exactly (8), and intent's second runs (2); not intent's
+    # first runs, whose collisions differ.
+    assert p["repeated_runs"] == 10
+    text = markdown(p, {})
+    assert text.startswith("# Collaborative picking experiments, pooled")
+    assert "| `b` | 0-1 x 2 (seed 1) | 12 | 4.00 | 2.00 | 0.25 | 88% | 0.025 | 94% |" in text
+    assert "10 runs repeat an earlier experiment's run" in text and "20.0 min (the experiments' together)" in text
+
+
+@pytest.mark.parametrize("key, value", [("perception", "classical"), ("safety", "contact"), ("max_run_s", 90.0),
+                                        ("deploy", "deploy/cell.yumi.yaml"), ("strategies", ["tracking", "intent"])])
+def test_experiments_of_other_conditions_are_not_pooled(key, value):
+    with pytest.raises(ValueError, match=f"b and a differ in {key}"):
+        pool([("a", SETTINGS, RESULTS), ("b", {**SETTINGS, key: value}, RESULTS)])
+    with pytest.raises(ValueError, match="two experiments or more"):
+        pool([("a", SETTINGS, RESULTS)])
+
+
+def test_a_p_value_too_small_for_three_decimals_is_written_with_its_exponent():
+    s = summarise(RESULTS * 20, SETTINGS)
+    assert s["p_value_vs_detection"] < 1e-3
+    assert f"| detection | 94% | {s['p_value_vs_detection']:.1e} |" in markdown(s, {})

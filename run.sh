@@ -112,6 +112,7 @@ case "$cmd" in
     exec "$VENV/bin/python" -m pytest "$@"
     ;;
   hrcell)
+    ensure_renderer  # the camera, perception and pipeline commands render
     ensure_venv test
     exec "$VENV/bin/hrcell" "$@"
     ;;

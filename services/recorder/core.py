@@ -7,6 +7,7 @@ data comes from the twin. Static things (view coordinates, camera intrinsics) ar
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -33,7 +34,18 @@ BONES: tuple[tuple[str, str], ...] = (
     ("ankle_right", "foot_right"),
 )  # fmt: skip
 
-SCALAR_FLUSH_S = 0.5
+TRACKED_RGB, INFERRED_RGB = (80, 200, 120), (230, 160, 40)
+"""Colours of a skeleton's joints: tracked, and inferred (occluded)."""
+
+
+@functools.lru_cache(maxsize=8)
+def _bone_index(names: tuple[str, ...]) -> np.ndarray:
+    """(bones, 2) indices into ``names`` of the bones whose two joints are there."""
+    at = {n: i for i, n in enumerate(names)}
+    return np.array([(at[a], at[b]) for a, b in BONES if a in at and b in at], dtype=np.intp).reshape(-1, 2)
+
+
+SCALAR_FLUSH_S = 1.0
 """Time series samples are sent to the recording in batches at least this often (s)."""
 
 
@@ -63,6 +75,8 @@ class RerunLogger:
         self._series: dict[str, _Series] = {}
         self._flushed_at = time.monotonic()
         self._time: tuple[int, int | None] = (0, None)  # the message being logged: capture time (ns), sim step
+        self._time_due = False  # the message's times are not yet set on the recording
+        self._labels: dict[str, tuple[str, ...]] = {}  # entity -> the point labels last logged (they persist)
         self.image_period_s = 1.0 / image_rate_hz if image_rate_hz > 0 else 0.0
         self.logged = 0
         self._lock = threading.Lock()
@@ -111,15 +125,25 @@ class RerunLogger:
         header = getattr(msg, "header", None)
         with self._lock:
             if header is not None:
-                self.rec.set_time("capture_time", timestamp=np.datetime64(header.capture_time_ns, "ns"))
-                if header.sim_step is not None:
-                    self.rec.set_time("sim_step", sequence=header.sim_step)
                 self._time = (header.capture_time_ns, header.sim_step)
+            self._time_due = header is not None
             self._handlers[type(msg)](key, msg)
             self.logged += 1
             if time.monotonic() - self._flushed_at >= self.scalar_flush_s:
                 self._send_series()
         return True
+
+    def _log(self, path: str, *entity, **kw) -> None:
+        """``rec.log`` at the current message's times: they are set on the recording (for this thread, as
+        rerun keeps them) at its first entity only, since most messages give time series samples alone,
+        which carry their times with them (``_scalar``)."""
+        if self._time_due:
+            capture_ns, step = self._time
+            self.rec.set_time("capture_time", timestamp=np.datetime64(capture_ns, "ns"))
+            if step is not None:
+                self.rec.set_time("sim_step", sequence=step)
+            self._time_due = False
+        self.rec.log(path, *entity, **kw)
 
     def flush(self) -> None:
         """Send the time series still buffered and flush the recording (call before closing it)."""
@@ -175,7 +199,7 @@ class RerunLogger:
     def _text_on_change(self, path: str, text: str, level: str = rr.TextLogLevel.INFO) -> None:
         if self._last_text.get(path) != text:
             self._last_text[path] = text
-            self.rec.log(path, rr.TextLog(text, level=level))
+            self._log(path, rr.TextLog(text, level=level))
 
     # --- sensors
     @staticmethod
@@ -183,21 +207,21 @@ class RerunLogger:
         return f"world/cameras/{camera_id}"
 
     def _image(self, key: str, m: proto.Image) -> None:
-        self.rec.log(f"{self._camera(m.camera_id)}/image/rgb", rr.Image(m.array()))
+        self._log(f"{self._camera(m.camera_id)}/image/rgb", rr.Image(m.array()))
 
     def _depth(self, key: str, m: proto.DepthImage) -> None:
-        self.rec.log(f"{self._camera(m.camera_id)}/image/depth", rr.DepthImage(m.array(), meter=1000.0))
+        self._log(f"{self._camera(m.camera_id)}/image/depth", rr.DepthImage(m.array(), meter=1000.0))
 
     def _segmentation(self, key: str, m: proto.SegmentationImage) -> None:
         path = f"{self._camera(m.camera_id)}/image/segmentation"
         if m.labels:
-            self.rec.log(path, rr.AnnotationContext([(label.id, label.class_name) for label in m.labels]), static=True)
-        self.rec.log(path, rr.SegmentationImage(m.array()))
+            self._log(path, rr.AnnotationContext([(label.id, label.class_name) for label in m.labels]), static=True)
+        self._log(path, rr.SegmentationImage(m.array()))
 
     def _rgbd(self, key: str, m: proto.RgbdFrame) -> None:
         cam = self._camera(m.camera_id)
-        self.rec.log(f"{cam}/image/rgb", rr.Image(m.rgb_array()))
-        self.rec.log(f"{cam}/image/depth", rr.DepthImage(m.depth_array(), meter=1000.0))
+        self._log(f"{cam}/image/rgb", rr.Image(m.rgb_array()))
+        self._log(f"{cam}/image/depth", rr.DepthImage(m.depth_array(), meter=1000.0))
 
     def _camera_info(self, key: str, m: proto.CameraInfo) -> None:
         cam = self._camera(m.camera_id)
@@ -206,12 +230,12 @@ class RerunLogger:
             return
         self._static_cameras[cam] = state
         pose = m.camera_to_parent
-        self.rec.log(
+        self._log(
             cam,
             rr.Transform3D(translation=pose.position_m, quaternion=rr.Quaternion(xyzw=pose.orientation_xyzw)),
             static=True,
         )
-        self.rec.log(
+        self._log(
             f"{cam}/image",
             rr.Pinhole(image_from_camera=m.matrix(), width=m.width_px, height=m.height_px, camera_xyz=rr.ViewCoordinates.RDF),
             static=True,
@@ -220,27 +244,36 @@ class RerunLogger:
     def _skeleton(self, key: str, m: proto.Skeleton) -> None:
         if not m.joints:
             return
-        by_name = {j.name: j for j in m.joints}
+        names = tuple(j.name for j in m.joints)
         xyz = np.array([j.xyz_m for j in m.joints], dtype=np.float32)
-        colors = [(80, 200, 120) if j.tracked else (230, 160, 40) for j in m.joints]
+        colors = np.where(np.array([j.tracked for j in m.joints])[:, None], TRACKED_RGB, INFERRED_RGB).astype(np.uint8)
         base = f"world/human/{m.body_id}"
-        self.rec.log(f"{base}/joints", rr.Points3D(xyz, radii=0.02, colors=colors, labels=[j.name for j in m.joints]))
-        strips = [[by_name[a].xyz_m, by_name[b].xyz_m] for a, b in BONES if a in by_name and b in by_name]
-        if strips:
-            self.rec.log(f"{base}/bones", rr.LineStrips3D(strips, radii=0.01))
+        self._log(f"{base}/joints", rr.Points3D(xyz, radii=0.02, colors=colors, labels=self._new_labels(f"{base}/joints", names)))
+        bones = _bone_index(names)
+        if len(bones):
+            self._log(f"{base}/bones", rr.LineStrips3D(xyz[bones], radii=0.01))
 
     def _hand_keypoints(self, key: str, m: proto.HandKeypoints) -> None:
         if m.keypoints:
             xyz = np.array([k.xyz_m for k in m.keypoints], dtype=np.float32)
-            self.rec.log(f"world/human/hands/{m.hand}", rr.Points3D(xyz, radii=0.006, labels=[k.name for k in m.keypoints]))
+            path = f"world/human/hands/{m.hand}"
+            self._log(path, rr.Points3D(xyz, radii=0.006, labels=self._new_labels(path, tuple(k.name for k in m.keypoints))))
+
+    def _new_labels(self, path: str, names: tuple[str, ...]) -> list[str] | None:
+        """The points' labels when they differ from those last logged on ``path``, else None: a label
+        logged once stays with the entity's points until others are logged."""
+        if self._labels.get(path) == names:
+            return None
+        self._labels[path] = names
+        return list(names)
 
     # --- perception and intent
     def _objects(self, key: str, m: proto.DetectedObjects) -> None:
         labels = [f"{o.class_name} {o.confidence:.2f}" for o in m.objects]
         centroids = np.array([o.centroid_m for o in m.objects], dtype=np.float32).reshape(-1, 3)
-        self.rec.log(f"world/objects/{m.detector}", rr.Points3D(centroids, radii=0.02, labels=labels))
+        self._log(f"world/objects/{m.detector}", rr.Points3D(centroids, radii=0.02, labels=labels))
         boxes = np.array([o.box_px for o in m.objects], dtype=np.float32).reshape(-1, 4)
-        self.rec.log(
+        self._log(
             f"{self._camera(m.camera_id)}/image/detections",
             rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, labels=labels),
         )
@@ -264,13 +297,13 @@ class RerunLogger:
         path = f"world/intent/{hand}"
         if not parts:
             if hand in self._drawn_intent:
-                self.rec.log(path, rr.Clear(recursive=True))
+                self._log(path, rr.Clear(recursive=True))
                 del self._drawn_intent[hand]
             return
         lo = np.min([c[0] for c in parts], axis=0)
         hi = np.max([c[1] for c in parts], axis=0)
         colour = (60, 140, 255) if hand == "left" else (255, 150, 40)
-        self.rec.log(path, rr.Boxes3D(centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2 + [0.0, 0.0, 0.02]],
+        self._log(path, rr.Boxes3D(centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2 + [0.0, 0.0, 0.02]],
                                       colors=[colour], labels=[f"{hand} -> {label}"]))  # fmt: skip
         self._drawn_intent[hand] = label
 
@@ -285,7 +318,7 @@ class RerunLogger:
             level = rr.TextLogLevel.WARN if a.flag != proto.Flag.GO else rr.TextLogLevel.INFO
             self._text_on_change(f"{base}/flag", f"{a.arm}: {a.flag} {a.level} {a.reason}".strip(), level)
             if a.closest_points_m is not None:
-                self.rec.log(f"world/safety/{a.arm}/closest", rr.LineStrips3D([list(a.closest_points_m)], radii=0.005))
+                self._log(f"world/safety/{a.arm}/closest", rr.LineStrips3D(np.array([a.closest_points_m], dtype=np.float32), radii=0.005))
 
     def _task_status(self, key: str, m: proto.TaskStatus) -> None:
         for a in m.arms:
@@ -320,12 +353,12 @@ class RerunLogger:
         self._scalar(f"cell/robot/{m.arm}/gripper/command_width_m", m.width_m)
 
     def _trajectory(self, key: str, m: proto.Trajectory) -> None:
-        self.rec.log(
+        self._log(
             f"cell/robot/{m.arm}/trajectory",
             rr.TextLog(f"{m.planner or 'trajectory'}: {len(m.points)} points over {m.duration_s:.2f} s"),
         )
         if len(m.tool_path_m) >= 2:  # the newest plan replaces the one before in the view
-            self.rec.log(f"world/robot/{m.arm}/planned_path", rr.LineStrips3D([m.tool_path_m], radii=0.004))
+            self._log(f"world/robot/{m.arm}/planned_path", rr.LineStrips3D([m.tool_path_m], radii=0.004))
 
     def _grasp_points(self, key: str, m: proto.GraspPoints) -> None:
         if not m.points:
@@ -333,25 +366,25 @@ class RerunLogger:
         base = f"world/objects/{m.object_class}_{m.object_id}/grasp_{m.source}"
         origins = np.array([p.position_m for p in m.points], dtype=np.float32)
         normals = np.array([p.normal for p in m.points], dtype=np.float32) * 0.03
-        self.rec.log(f"{base}/points", rr.Points3D(origins, radii=0.004))
-        self.rec.log(f"{base}/normals", rr.Arrows3D(origins=origins, vectors=normals))
+        self._log(f"{base}/points", rr.Points3D(origins, radii=0.004))
+        self._log(f"{base}/normals", rr.Arrows3D(origins=origins, vectors=normals))
 
     # --- events and system
     def _collision(self, key: str, m: proto.CollisionEvent) -> None:
-        self.rec.log("world/events/collisions", rr.Points3D([m.position_m], radii=0.03, colors=[(230, 40, 40)]))
-        self.rec.log(
+        self._log("world/events/collisions", rr.Points3D([m.position_m], radii=0.03, colors=[(230, 40, 40)]))
+        self._log(
             "cell/events",
             rr.TextLog(f"collision {m.human_link} - {m.robot_link} ({m.impulse_n_s:.3f} N s)", level=rr.TextLogLevel.WARN),
         )
 
     def _estop(self, key: str, m: proto.EStopEvent) -> None:
         word = "engaged" if m.engaged else "released"
-        self.rec.log("cell/events", rr.TextLog(f"e-stop {word} by {m.header.source}: {m.reason}", level=rr.TextLogLevel.ERROR))
+        self._log("cell/events", rr.TextLog(f"e-stop {word} by {m.header.source}: {m.reason}", level=rr.TextLogLevel.ERROR))
 
     def _reset(self, key: str, m: proto.ResetEvent) -> None:
         what = (f"run {m.run} begins" if m.reason == "start" else f"run {m.run - 1} over, run {m.run} begins" if m.finished
                 else f"run {m.run} goes on" if m.run else "")  # fmt: skip
-        self.rec.log("cell/events", rr.TextLog(f"reset ({m.reason}){': ' + what if what else ''}"))
+        self._log("cell/events", rr.TextLog(f"reset ({m.reason}){': ' + what if what else ''}"))
 
     def _health(self, key: str, m: proto.Health) -> None:
         base = f"cell/services/{m.service}"
@@ -372,7 +405,7 @@ class RerunLogger:
             path = f"world/scene/{group}"
             boxes = [sh for sh in shapes if sh.kind == proto.ShapeKind.BOX]
             if boxes:
-                self.rec.log(
+                self._log(
                     f"{path}/boxes",
                     rr.Boxes3D(
                         centers=[b.pose.position_m for b in boxes],
@@ -385,7 +418,7 @@ class RerunLogger:
                 )
             spheres = [sh for sh in shapes if sh.kind == proto.ShapeKind.SPHERE]
             if spheres:
-                self.rec.log(
+                self._log(
                     f"{path}/spheres",
                     rr.Points3D([sp.pose.position_m for sp in spheres], radii=[sp.size_m[0] for sp in spheres],
                                 colors=[sp.color_rgba for sp in spheres], labels=[sp.name for sp in spheres]),
@@ -404,7 +437,7 @@ class RerunLogger:
                 radii.append(sh.size_m[0])
                 colors.append(sh.color_rgba)
             if lines:
-                self.rec.log(f"{path}/links", rr.LineStrips3D(lines, radii=radii, colors=colors), static=m.static)
+                self._log(f"{path}/links", rr.LineStrips3D(lines, radii=radii, colors=colors), static=m.static)
 
     def _step_done(self, key: str, m: proto.StepDone) -> None:
         self._scalar(f"cell/lockstep/{m.header.source}", m.step)

@@ -38,8 +38,12 @@ class Config:
     physics_hz: float = 240.0
     """Physics steps a simulated second."""
     joint_state_hz: float = 0.0
-    """Rate of joint and gripper states, Hz; 0: the robot's own (Baxter 100 Hz, YuMi 250 Hz), at most
-    one per physics step."""
+    """Rate of joint states, Hz; 0: the robot's own (Baxter 100 Hz, YuMi 250 Hz), at most one per physics
+    step."""
+    gripper_state_hz: float = 25.0
+    """Rate of gripper states, Hz (0: with every joint state). A gripper opens or closes in tenths of a
+    second and the task reads it after a settle time; at the joint states' rate the grippers' states were
+    a third of the twin's messages."""
     skeleton_hz: float = 30.0
     """Rate of the body-tracking stream (the Kinect V2 SDK's 30 Hz)."""
     scene_hz: float = 10.0

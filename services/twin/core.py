@@ -109,6 +109,7 @@ class TwinCore:
         self.robot_links = {link.entity.name for link in self.cell.articulation.links}
         self._rates = {
             "joint_state": _Every(config.joint_state_hz or self.cell.robot.joint_state_hz),
+            "gripper_state": _Every(config.gripper_state_hz or config.joint_state_hz or self.cell.robot.joint_state_hz),
             "skeleton": _Every(config.skeleton_hz),
             "camera": _Every(config.camera.rate_hz),
             "camera_info": _Every(1.0),
@@ -443,6 +444,8 @@ class TwinCore:
         if self._rates["joint_state"].due(now):
             for side, arm in self.arms.items():
                 out.append(Out(topics.JOINT_STATE, arm.joint_state(self._header()), side))
+        if self._rates["gripper_state"].due(now):
+            for side, arm in self.arms.items():
                 out.append(Out(topics.GRIPPER_STATE, arm.gripper_state(self._header()), side))
         if self.worker is not None and self._rates["skeleton"].due(now):
             out.extend(self._skeleton())

@@ -288,3 +288,56 @@ def test_every_bone_joins_two_body_joints():
     # The bones make one tree over the joints they touch (no islands, no cycles).
     touched = {j for bone in BONES for j in bone}
     assert len(BONES) == len(touched) - 1
+
+
+def test_a_skeleton_is_logged_at_its_times_with_its_bones_colours_and_labels_once(tmp_path):
+    """Each frame's joints and bones at its capture time and sim step; an occluded joint in the inferred
+    colour; the joint names logged with the first frame only (they stay with the points), again when they
+    change; a message of time series alone between two frames leaves their times alone."""
+    from services.recorder.core import INFERRED_RGB, TRACKED_RGB
+
+    path = tmp_path / "skeleton.rrd"
+    rec = rr.RecordingStream("hrcell-test", recording_id="skeleton")
+    rec.save(str(path))
+    logger = RerunLogger(rec)
+    t0 = 1_800_000_000_000_000_000
+    frames = []
+    for i in range(3):
+        xyz = np.arange(len(BODY_JOINTS) * 3, dtype=np.float32).reshape(-1, 3) / 100 + i
+        joints = [proto.SkeletonJoint(name=n, xyz_m=tuple(map(float, p)), tracked=(n != "wrist_left" or i != 1))
+                  for n, p in zip(BODY_JOINTS, xyz, strict=True)]  # fmt: skip
+        logger.log("hrc/c/twin/skeleton", proto.Skeleton(header=proto.Header(capture_time_ns=t0 + i * 33_000_000, sim_step=10 + i),
+                                                         body_id=1, joints=joints))  # fmt: skip
+        logger.log("hrc/c/twin/joint_state/left", proto.JointState(header=proto.Header(capture_time_ns=t0 + 5), arm="left",
+                                                                   names=["a"], position_rad=[0.0]))  # fmt: skip
+        frames.append(xyz)
+    logger.log("hrc/c/twin/skeleton", proto.Skeleton(header=proto.Header(capture_time_ns=t0 + 99_000_000, sim_step=13), body_id=1,
+                                                     joints=[proto.SkeletonJoint(name="head", xyz_m=(0.0, 0.0, 1.7))]))  # fmt: skip
+    logger.flush()
+    rec.disconnect()
+
+    def rows(entity: str, component: str) -> list[tuple[int, int, object]]:
+        out = []
+        for chunk in RrdReader(path).stream().filter(content=entity).to_chunks():
+            rb = chunk.to_record_batch()
+            if component in rb.schema.names and "capture_time" in rb.schema.names:
+                out += zip(rb.column("capture_time").cast("int64").to_pylist(), rb.column("sim_step").to_pylist(),
+                           rb.column(component).to_pylist(), strict=True)  # fmt: skip
+        return sorted((t, s, v) for t, s, v in out if v is not None)
+
+    bones = rows("/world/human/1/bones", "LineStrips3D:strips")
+    assert [(t - t0, s) for t, s, _ in bones] == [(i * 33_000_000, 10 + i) for i in range(3)], "one head: no bones"
+    at = {n: k for k, n in enumerate(BODY_JOINTS)}
+    for (_, _, strips), xyz in zip(bones, frames, strict=True):
+        assert len(strips) == len(BONES)
+        for (a, b), strip in zip(BONES, strips, strict=True):
+            assert np.allclose(strip, [xyz[at[a]], xyz[at[b]]])
+    positions = rows("/world/human/1/joints", "Points3D:positions")
+    assert [s for _, s, _ in positions] == [10, 11, 12, 13]
+    assert np.allclose(positions[2][2], frames[2])
+    colours = rows("/world/human/1/joints", "Points3D:colors")
+    wrist = at["wrist_left"]
+    rgb = [[(c >> 24, (c >> 16) & 255, (c >> 8) & 255) for c in v] for _, _, v in colours]
+    assert rgb[1][wrist] == INFERRED_RGB and rgb[0][wrist] == rgb[2][wrist] == TRACKED_RGB
+    labels = rows("/world/human/1/joints", "Points3D:labels")
+    assert [(s, v) for _, s, v in labels] == [(10, list(BODY_JOINTS)), (13, ["head"])]

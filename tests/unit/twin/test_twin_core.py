@@ -100,6 +100,16 @@ def test_joint_states_come_at_the_robot_s_own_rate(robot, physics_hz, expected_h
     assert abs(n - expected_hz) <= 1, n
 
 
+@pytest.mark.parametrize(("gripper_state_hz", "expected_hz"), [(25.0, 25), (0.0, 100)])
+def test_gripper_states_come_at_their_own_rate_or_with_every_joint_state(gripper_state_hz, expected_hz):
+    core = TwinCore(Config(robot="baxter", worker=False, render=False, gripper_state_hz=gripper_state_hz))
+    outs = [o for _ in range(int(core.config.physics_hz)) for o in core.step() if o.instance == "right"]
+    grippers = [o.msg for o in outs if o.stream is topics.GRIPPER_STATE]
+    assert abs(len(grippers) - expected_hz) <= 1, len(grippers)
+    assert abs(sum(o.stream is topics.JOINT_STATE for o in outs) - 100) <= 1, "joint states at Baxter's 100 Hz"
+    assert all(g.arm == "right" and g.width_m >= 0 for g in grippers)
+
+
 def test_closing_the_core_waits_for_a_frame_in_flight():
     from twin.render import render_error
 

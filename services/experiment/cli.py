@@ -32,7 +32,7 @@ from typing import Any
 
 from common.signals import StopSignal
 from services.experiment.kpi import RunResult
-from services.experiment.report import box_plots, markdown, pool, summarise
+from services.experiment.report import box_plots, markdown, pool, summarise, with_defaults
 from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, run_session
 from services.perception.config import DETECTORS
 
@@ -112,8 +112,7 @@ def _load(folder: Path, settings: Settings, fresh: bool) -> list[RunResult]:
     if fresh or not stored.exists():
         stored.write_text(json.dumps(settings.identity(), indent=1) + "\n")
         return []
-    before = json.loads(stored.read_text())
-    before.setdefault("safety", "monitor")  # experiments from before the choice ran the monitor
+    before = with_defaults(json.loads(stored.read_text()))
     if before != settings.identity():
         diff = sorted(k for k in set(before) | set(settings.identity()) if before.get(k) != settings.identity().get(k))
         raise SystemExit(f"hrcell experiment: {folder} holds an experiment with other settings ({', '.join(diff)}); "

@@ -50,6 +50,11 @@ def _reduction(ours: list[int], theirs: list[int]) -> float | None:
     return 1.0 - (sum(ours) / len(ours)) / (sum(theirs) / len(theirs))
 
 
+def with_defaults(settings: dict) -> dict:
+    """Stored settings with what experiments from before a choice did not record: they ran the monitor."""
+    return {"safety": "monitor", **settings}
+
+
 def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None = None) -> dict:
     by: dict[str, list[RunResult]] = {s: [] for s in settings["strategies"]}
     for r in sorted(results, key=lambda r: (r.participant, r.run)):
@@ -71,7 +76,7 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             "collision_parts": dict(sorted(sum((Counter(r.collision_parts) for r in runs), Counter()).items())),
             "collisions_after_correction": int(sum(r.collisions_after_correction for r in runs)),
         }
-    out = {"strategies": strategies, "perception": settings["perception"], "safety": settings.get("safety", "monitor"),
+    out = {"strategies": strategies, "perception": settings["perception"], "safety": with_defaults(settings)["safety"],
            "settings": settings}
     intent = by.get("intent", [])
     for other in ("tracking", "detection"):
@@ -99,10 +104,6 @@ POOL_KEYS = ("deploy", "strategies", "perception", "safety", "max_run_s", "locks
 cut-off. Participants, runs a participant and seed may differ."""
 
 
-def _setting(settings: dict, key: str):
-    return settings.get(key, "monitor" if key == "safety" else None)  # experiments from before the choice ran the monitor
-
-
 def _same_run(a: RunResult, b: RunResult) -> bool:
     return (a.collisions, a.contacts, a.safety_stops, a.robot_apples) == (b.collisions, b.contacts, b.safety_stops,
             b.robot_apples) and abs(a.cycle_time_s - b.cycle_time_s) < 1e-6  # fmt: skip
@@ -120,12 +121,13 @@ def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | No
     if len(sources) < 2:
         raise ValueError("pooling needs two experiments or more")
     name0, first, _ = sources[0]
+    first = with_defaults(first)
     for name, settings, _ in sources[1:]:
-        diff = [k for k in POOL_KEYS if _setting(settings, k) != _setting(first, k)]
+        diff = [k for k in POOL_KEYS if with_defaults(settings).get(k) != first.get(k)]
         if diff:
             raise ValueError(f"{name} and {name0} differ in {', '.join(diff)}: only experiments of one cell, "
                              "strategies, perception, safety and cut-off are pooled")  # fmt: skip
-    shared = {k: _setting(first, k) for k in POOL_KEYS}
+    shared = {k: first.get(k) for k in POOL_KEYS}
     everyone = sorted({p for _, s, _ in sources for p in s["participants"]})
     runs = [r for _, _, rs in sources for r in rs]
     out = summarise(runs, {**shared, "participants": everyone}, wall_s=wall_s)

@@ -107,9 +107,10 @@ class TwinCore:
         self.arms = {side: ArmHardware(self.cell.articulation, self.cell.robot, side) for side in self.cell.robot.arms}
         self._link_sides = self.cell.robot.link_sides(self.cell.articulation)
         self.robot_links = {link.entity.name for link in self.cell.articulation.links}
+        joint_state_hz = config.joint_state_hz or self.cell.robot.joint_state_hz
         self._rates = {
-            "joint_state": _Every(config.joint_state_hz or self.cell.robot.joint_state_hz),
-            "gripper_state": _Every(config.gripper_state_hz or config.joint_state_hz or self.cell.robot.joint_state_hz),
+            "joint_state": _Every(joint_state_hz),
+            "gripper_state": _Every(config.gripper_state_hz or joint_state_hz),
             "skeleton": _Every(config.skeleton_hz),
             "camera": _Every(config.camera.rate_hz),
             "camera_info": _Every(1.0),

@@ -128,6 +128,14 @@ class CycleConfig:
     hold beside the worker. Off (0) by default: on 12 contact runs a strategy (participants 0-5, 2 runs
     each) at 3 s it left the collisions as they were (tracking 0.08, intent 0 a run) and cut the robot's
     apples from 0.8 and 0.4 a run to 0.2 and 0.3."""
+    commit_m: float = 0.0
+    """An arm whose gripper is within this of its approach point (or descending) keeps its target when the
+    target's area becomes occupied: no SWITCH, AVOID or HOME (the safety service still slows and stops
+    it), m; 0 (the default): the flags act until the grasp. On 16 runs under intent with the separation
+    monitor (participants 0-7, 2 runs each), robot apples and collisions a run, median cycle: off 0.88,
+    0.13, 31.9 s; 0.08 m 0.75, 0.13, 30.7 s; 0.2 m 1.38, 0.13, 37.2 s: the robot picks more, but it is
+    slower than the worker, who waits for it (an apple under an arm is not the worker's), and the cycle
+    is longer."""
     max_hold_s: float = 2.0
     """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
     stand still next to the goal)."""
@@ -352,7 +360,7 @@ class ArmCycle:
 
     def _correct(self, view: ArmView, apples, occupied, taken, motion: Motion, actions: list[Action]) -> None:
         """While moving toward a target that can still change: the strategy's flag."""
-        open_phase = self.phase in (Phase.APPROACH, Phase.DESCEND)
+        open_phase = self.phase in (Phase.APPROACH, Phase.DESCEND) and not self._committed(view)
         alternative = self._choose(apples, occupied, taken)
         flag = corrective_flag(self.layout, self.arm, target=self.target, target_phase_open=open_phase,
                                arm_in_area=view.arm_area, occupied=occupied, alternative=alternative)  # fmt: skip
@@ -372,6 +380,18 @@ class ArmCycle:
             if self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None)):
                 self.target = None
                 self._homing_away = self.config.home_before_retarget
+
+    def _committed(self, view: ArmView) -> bool:
+        """Whether the arm is near enough its target to keep it (``CycleConfig.commit_m``)."""
+        c = self.config
+        if c.commit_m <= 0 or self.target is None or self._after_avoid:
+            return False
+        if self.phase == Phase.DESCEND:
+            return True
+        if self.phase != Phase.APPROACH or view.gripper_m is None:
+            return False
+        above = self.target.centre_m + np.array([0.0, 0.0, c.approach_height_m])
+        return float(np.linalg.norm(np.asarray(view.gripper_m, float) - above)) <= c.commit_m
 
     def _away_from_worker(self, view: ArmView) -> tuple[float, float]:
         """The evasion's horizontal part: ``evade_m`` from the nearest wrist's side of the gripper (m)."""

@@ -11,6 +11,7 @@ its decision is made. A plan asked of the planner takes no simulated time then (
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 
@@ -25,10 +26,12 @@ from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
 from services.task.motion import BusMotion, area_below
-from services.task.strategy import Apple, Hand, occupied_areas, predicted_areas
+from services.task.strategy import Apple, Hand, OccupancyStats, occupied_areas, predicted_areas
 from services.task.worker import BadSkeleton, Bodies, area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
+TIMED_DECISIONS = 36_000
+"""The durations of the last this many real-time decisions are kept for the summary at the stop (an hour)."""
 
 
 class Task(Service[Config]):
@@ -60,6 +63,8 @@ class Task(Service[Config]):
         self.clock = StepClock()
         self.run_started = time.monotonic()
         self.detail = f"strategy {c.strategy}"
+        self.occupancy = OccupancyStats()
+        self._decide_s: collections.deque[float] = collections.deque(maxlen=TIMED_DECISIONS)
 
     def activate(self) -> None:
         self._subs = [
@@ -85,6 +90,12 @@ class Task(Service[Config]):
             self.log.info("running motions checked against the worker %d times (%d failed to answer): %d met it (the "
                           "last: %s); %d planned again around it, %d holds", m.watch_checks, m.watch_errors,
                           m.watch_blocked, m.last_block or "-", replans, holds)  # fmt: skip
+        if self.occupancy.decisions and self.config.strategy != "detection":
+            self.log.info("%s", self.occupancy.summary(self.config.occupied_hold_s))
+        if self._decide_s:
+            d = np.asarray(self._decide_s) * 1e3
+            self.log.info("decisions took %.0f / %.0f / %.0f ms (p50 / p99 / max of the last %d)",
+                          *np.percentile(d, [50, 99]), d.max(), len(d))  # fmt: skip
         for sub in self._subs:
             if sub is not None:
                 sub.close()
@@ -203,6 +214,7 @@ class Task(Service[Config]):
             self._occupied_at[area] = now
         occupied = {a for a, t in self._occupied_at.items() if now - t <= self.config.occupied_hold_s}
         avoid = [] if self.config.strategy == "detection" else [h.wrist_m for h in hands.values() if h is not None]
+        self.occupancy.count(self.layout, seen, occupied, apples, self.cycles)
         self._plan_around_worker(now, hands)
         for arm, cycle in self.cycles.items():
             taken = {c.target.object_id for a, c in self.cycles.items() if a != arm and c.target is not None}
@@ -260,7 +272,9 @@ class Task(Service[Config]):
             if self.clock.active:
                 self._run_lockstep(period)
                 return
+            started = time.monotonic()
             self.decide()
+            self._decide_s.append(time.monotonic() - started)
 
     def _run_lockstep(self, period: float) -> None:
         self.log.info("lockstep clock: decisions on simulated time")

@@ -27,7 +27,8 @@ to it, a few cm from the hand, and is stopped there all the same.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import collections
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,3 +174,33 @@ def corrective_flag(layout: Layout, arm: str, *, target: Apple | None, target_ph
     if alternative is None:
         return Flag.HOME
     return Flag.AVOID if arm_in_area is not None and arm_in_area in occupied else Flag.SWITCH
+
+
+class OccupancyStats:
+    """Over the decisions: how often each collaborative task area was occupied (by the hands of that
+    decision, and with the hold after them, ``occupied_hold_s``), and how often each arm's areas held an
+    apple outside the occupied ones: what the strategy left the robot, for the summary at the stop."""
+
+    def __init__(self) -> None:
+        self.decisions = 0
+        self.areas: tuple[str, ...] = ()
+        self.seen: collections.Counter[str] = collections.Counter()
+        self.held: collections.Counter[str] = collections.Counter()
+        self.free: collections.Counter[str] = collections.Counter()
+
+    def count(self, layout: Layout, seen: set[str], occupied: set[str], apples: Sequence[Apple],
+              arms: Iterable[str]) -> None:  # fmt: skip
+        """One decision's occupied areas (``seen``: by its hands; ``occupied``: with the hold) and apples."""
+        self.decisions += 1
+        self.areas = self.areas or tuple(a.name for a in layout.collaborative_areas())
+        self.seen.update(seen)
+        self.held.update(occupied)
+        free = {area_of(layout, a) for a in apples} - occupied
+        self.free.update({arm: int(bool(free & set(layout.arm_areas[arm]))) for arm in arms})
+
+    def summary(self, hold_s: float) -> str:
+        n = max(self.decisions, 1)
+        areas = ", ".join(f"{a} {self.seen[a] / n:.2f} / {self.held[a] / n:.2f}" for a in self.areas)
+        free = ", ".join(f"{arm} {k / n:.2f}" for arm, k in self.free.items())
+        return (f"areas occupied, share of {self.decisions} decisions (by the hands then / with the {hold_s:g} s "
+                f"hold after them): {areas}; a free apple in the arm's areas: {free or '-'}")

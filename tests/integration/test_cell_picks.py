@@ -1,37 +1,76 @@
-"""Issue 5's check, as a new user would run it: the default cell, worker and all, for 120 s (of the twin's
-simulated clock), and the recording shows an apple that the robot put into one of its buffers. (60 s
-were enough until the arms held for the worker in the way of their running motions: then 3 of 5 runs
-picked one in 60 s, 3 of 4 in 90 s.)"""
+"""Issue 5's check, as a new user would run it: the default cell, worker and all, until the robot has put
+an apple into one of its buffers (at most ``MAX_S`` of the twin's simulated clock), then stopped with
+Ctrl-C; the recording shows that apple, and the worker picking too.
+
+How long that takes depends on the worker: under the intent strategy the arms keep off the areas its
+hands are in or headed for (most approaches are called home within 3 s), and the worker, as fast as a
+person, clears a run of 10 apples in about 25 s. In ten runs of the default cell (2026-12-18, real time
+and lockstep alike) the robot's first apple came after 35, 40, 87, 105 and 130 s, and five runs of
+60-120 s had none; so the test waits for it rather than for a fixed time."""
 
 from __future__ import annotations
 
 import json
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+import proto
 from common.layout import PICKING_V1
+from proto import topics
 from tests.fixtures.recording import apples_in_robot_buffers, object_positions
 
 REPO = Path(__file__).resolve().parents[2]
+MAX_S = 600.0
+"""The cell's longest run, s of simulated time (then the test fails: no pick); at one pick in 90-130 s,
+the chance of none in this long is 0.1-1 %."""
+SETTLE_S = 1.5
+"""After the pick, the cell runs this much longer before it is stopped (wall clock, s)."""
 
 
-@pytest.mark.timeout(700)
-def test_the_default_cell_picks_an_apple_into_a_robot_buffer_next_to_the_worker(tmp_path, free_port):
-    done = subprocess.run(
-        [sys.executable, "-m", "common.cli", "up", "deploy/cell.sim.yaml", "--for", "120",
-         "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(tmp_path)],
-        cwd=REPO, capture_output=True, text=True, timeout=600,  # 120 s of simulated time: longer on a busy machine
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.timeout(1200)
+def test_the_default_cell_picks_an_apple_into_a_robot_buffer_next_to_the_worker(tmp_path, free_port, cell_bus, wait_until):
+    port = free_port()
+    up = subprocess.Popen(
+        [sys.executable, "-m", "common.cli", "up", "deploy/cell.sim.yaml", "--for", str(MAX_S),
+         "--listen", f"tcp/127.0.0.1:{port}", "--run-dir", str(tmp_path)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
+    try:
+        assert wait_until(lambda: _listening(port) or up.poll() is not None, timeout_s=60), "no supervisor endpoint"
+        picked: list[proto.ArmTask] = []
+        bus = cell_bus("sim", f"tcp/127.0.0.1:{port}")
+        bus.subscribe(bus.key(topics.TASK_STATUS, service="task"), proto.TaskStatus, qos=topics.Qos.COMMAND,
+                      callback=lambda k, m: picked.extend(a for a in m.arms if a.picks_done >= 1))  # fmt: skip
+        while up.poll() is None and not picked:
+            time.sleep(0.5)
+        if picked:
+            time.sleep(SETTLE_S)
+            up.send_signal(signal.SIGINT)
+        out, _ = up.communicate(timeout=900)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+    assert up.returncode == 0, out
     [run] = list(tmp_path.iterdir())
+    task_log = (run / "task.log").read_text()
+    assert picked, f"no pick in {MAX_S:.0f} s: {task_log[-3000:]}"
     assert json.loads((run / "run.json").read_text())["ok"]
     states = object_positions(run / "recording.rrd")
     assert len(states) > 100  # the scene, all along
     in_buffers = [apples_in_robot_buffers(centres, PICKING_V1) for _, centres in states]
-    assert in_buffers[0] == 0 and max(in_buffers) >= 1, (run / "task.log").read_text()[-3000:]
+    assert in_buffers[0] == 0 and max(in_buffers) >= 1, task_log[-3000:]
     # The worker was there and picking too: apples reached the worker's buffer.
     mine = PICKING_V1.worker_buffer
     assert any((((c[:, :2] - mine[:2]) ** 2).sum(axis=1) < 0.12**2).any() for _, c in states)

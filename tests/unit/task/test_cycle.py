@@ -157,6 +157,21 @@ def test_avoid_evades_up_and_away_from_the_nearest_wrist_or_straight_up_when_tha
             assert run.m.calls[-1] == ("line", "left", 0.12, (0.0, 0.10))
 
 
+def test_an_arm_near_its_target_keeps_it_when_its_area_becomes_occupied_if_so_configured():
+    above = APPLES[0].centre_m + [0.0, 0.0, CycleConfig().approach_height_m]
+    for commit_m, offset_m, kept in ((0.2, 0.15, True), (0.2, 0.25, False), (0.0, 0.05, False)):
+        run = Run(ArmCycle("left", L, config=CycleConfig(commit_m=commit_m)))
+        run.tick()
+        assert run.c.target.object_id == 1  # in A
+        n = len(run.m.calls)
+        view = ArmView(execution=MOVING, arm_area="A", gripper_m=above + [0.0, -offset_m, 0.0])
+        run.c.tick(run.t + 1.0, view, APPLES, {"A", "BL"}, set(), run.m)
+        if kept:  # no flag acts: the arm goes on to its target (the safety service still slows it)
+            assert run.c.flag is Flag.GO and run.c.target.object_id == 1 and len(run.m.calls) == n
+        else:
+            assert run.c.flag is Flag.HOME and run.c.target is None and run.m.calls[-1][0] == "home"
+
+
 def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():
     run = Run(ArmCycle("left", L, config=CycleConfig(home_before_retarget=True)))
     run.tick()

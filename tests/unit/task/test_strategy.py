@@ -7,7 +7,7 @@ import pytest
 
 from common.layout import PICKING_V1 as L
 from proto import Flag
-from services.task.strategy import Apple, Hand, choose_target, corrective_flag, occupied_areas, present
+from services.task.strategy import Apple, Hand, OccupancyStats, choose_target, corrective_flag, occupied_areas, present
 
 Z = L.table_height_m + 0.1
 GATE = {"distance_m": 0.05, "speed_m_s": 0.2}
@@ -98,3 +98,17 @@ def test_flags_correct_a_target_in_an_occupied_area():
     assert corrective_flag(L, "left", arm_in_area=None, occupied={"A"}, target=t, target_phase_open=True, alternative=None) is Flag.HOME
     # after the grasp the target cannot change
     assert corrective_flag(L, "left", arm_in_area="A", occupied={"A"}, target=t, target_phase_open=False, alternative=alt) is Flag.GO
+
+
+def test_occupancy_stats_count_the_areas_occupied_and_the_arms_free_apples():
+    stats = OccupancyStats()
+    in_a, in_c = Apple(1, np.array([0.4, 0.0, 0.79])), Apple(2, np.array([-0.4, 0.0, 0.79]))
+    stats.count(L, {"A"}, {"A", "BL"}, [in_a, in_c], ["left", "right"])  # A held: the left arm has none free
+    stats.count(L, set(), {"BL"}, [in_a], ["left", "right"])  # A free again; C's apple gone
+    stats.count(L, set(), set(), [], ["left", "right"])
+    assert stats.decisions == 3
+    assert stats.seen == {"A": 1} and stats.held == {"A": 1, "BL": 2}
+    assert stats.free == {"left": 1, "right": 1}
+    assert stats.summary(2.0) == (
+        "areas occupied, share of 3 decisions (by the hands then / with the 2 s hold after them): "
+        "A 0.33 / 0.33, BL 0.00 / 0.67, BR 0.00 / 0.00, C 0.00 / 0.00; a free apple in the arm's areas: left 0.33, right 0.33")

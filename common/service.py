@@ -9,8 +9,10 @@ opens the bus, and drives the lifecycle until SIGINT or SIGTERM.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
 import os
+import signal
 import sys
 import threading
 import time
@@ -32,6 +34,9 @@ RECORDING_ID_ENV = "HRCELL_RECORDING_ID"
 RUN_DIR_ENV = "HRCELL_RUN_DIR"
 SUPERVISOR_PID_ENV = "HRCELL_SUPERVISOR_PID"
 """The pid of the supervisor that started this service; the service stops when it is no longer its parent."""
+STACKS_SIGNAL = signal.SIGUSR1
+"""A service writes the stacks of all its threads to stderr (its log, under the supervisor) on this signal,
+whatever its main thread is stuck in (``faulthandler``): the supervisor sends it before it kills one."""
 APPLICATION_ID = "hrcell"
 
 
@@ -247,6 +252,8 @@ def run_service(service_cls: type[Service], argv: list[str] | None = None, *, mo
     except (ConfigError, DeployError, ValueError) as exc:
         parser.error(str(exc))
 
+    if hasattr(faulthandler, "register"):  # the supervisor asks for the stacks of a service it must kill
+        faulthandler.register(STACKS_SIGNAL, all_threads=True)
     with StopSignal() as stop:
         try:
             bus = Bus(bus_opts, cell=cell, service=name)

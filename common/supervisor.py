@@ -23,7 +23,7 @@ from pathlib import Path
 
 from common.bus import Bus, BusOptions
 from common.deploy import LOCAL, Deployment, ServiceSpec, reachable
-from common.service import RECORDING_ID_ENV, RUN_DIR_ENV, SUPERVISOR_PID_ENV
+from common.service import RECORDING_ID_ENV, RUN_DIR_ENV, STACKS_SIGNAL, SUPERVISOR_PID_ENV
 from common.signals import StopSignal
 from proto import Clock, Health, topics
 
@@ -32,6 +32,9 @@ log = logging.getLogger("hrcell.supervisor")
 POLL_S = 0.05
 START_LIMIT_S = 120.0
 """``run``'s duration counts from when every service is alive, or from this long after the start at the latest."""
+STACKS_WAIT_S = 0.5
+"""A service about to be killed is first sent ``STACKS_SIGNAL`` (its threads' stacks into its log)
+and given this long to write them, s."""
 SLOW_CLOCK_LIMIT = 4.0
 """A duration counted on a simulated clock ends after at most this many times as long on the wall clock
 (a twin slower than that, or one whose clock stopped, is not waited for)."""
@@ -184,8 +187,8 @@ class Supervisor:
                     proc.popen = None
                     self._on_exit(proc, code, now)
                 elif proc.seen_alive and now - proc.last_health > self.hang_timeout_s:
-                    log.error("%s sent no health for %.1f s: killing it", proc.spec.name, now - proc.last_health)
-                    proc.popen.kill()
+                    log.error("%s sent no health for %.1f s: killing it (%s)", proc.spec.name, now - proc.last_health,
+                              self._stacks_then_kill(proc))  # fmt: skip
             if proc.popen is None and proc.restart_at is not None and now >= proc.restart_at:
                 proc.restarts += 1
                 self._start(proc)
@@ -225,15 +228,27 @@ class Supervisor:
             code = popen.wait(self.stop_timeout_s)
             how = "cleanly" if code == 0 else f"with exit code {code}"
         except subprocess.TimeoutExpired:
-            popen.kill()
+            where = self._stacks_then_kill(proc)
             code = popen.wait()
-            how = f"by SIGKILL after {self.stop_timeout_s:.0f} s"
+            how = f"by SIGKILL after {self.stop_timeout_s:.0f} s ({where})"
             self.failed = True
         if code != 0:
             self.failed = True
         proc.exit_codes.append(code)
         proc.popen = None
         log.info("stopped %s %s in %.2f s", proc.spec.name, how, time.monotonic() - t0)
+
+    @staticmethod
+    def _stacks_then_kill(proc: _Proc) -> str:
+        """SIGKILL, once the process has had ``STACKS_WAIT_S`` to write its threads' stacks to its log
+        (``STACKS_SIGNAL``: what a stuck service was doing); says where they are."""
+        try:
+            proc.popen.send_signal(STACKS_SIGNAL)
+            proc.popen.wait(STACKS_WAIT_S)
+        except subprocess.TimeoutExpired:
+            pass
+        proc.popen.kill()
+        return f"its threads' stacks at the end of {proc.log_path.name}"
 
     def _write_summary(self, started: float) -> None:
         summary = {

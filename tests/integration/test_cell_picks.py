@@ -24,6 +24,7 @@ import proto
 from common.layout import PICKING_V1
 from proto import topics
 from tests.fixtures.recording import apples_in_robot_buffers, object_positions
+from tests.fixtures.runs import killed_services_logs
 
 REPO = Path(__file__).resolve().parents[2]
 MAX_S = 600.0
@@ -62,7 +63,7 @@ def test_the_default_cell_picks_an_apple_into_a_robot_buffer_next_to_the_worker(
         if up.poll() is None:
             up.kill()
             up.communicate()
-    assert up.returncode == 0, out
+    assert up.returncode == 0, out + killed_services_logs(tmp_path)
     [run] = list(tmp_path.iterdir())
     task_log = (run / "task.log").read_text()
     assert picked, f"no pick in {MAX_S:.0f} s: {task_log[-3000:]}"

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from rerun.chunk import RrdReader
 
+from tests.fixtures.runs import killed_services_logs
 from twin.render import render_error
 
 REPO = Path(__file__).resolve().parents[2]
@@ -30,7 +31,7 @@ def test_the_default_cell_runs_and_records_the_scene_worker_cameras_and_robot(ro
          "--listen", f"tcp/127.0.0.1:{port}", "--run-dir", str(tmp_path), *extra],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr + killed_services_logs(tmp_path)
     [run] = list(tmp_path.iterdir())
     summary = json.loads((run / "run.json").read_text())
     assert summary["ok"] and set(summary["services"]) == SERVICES

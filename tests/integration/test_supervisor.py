@@ -306,6 +306,18 @@ def test_a_hung_service_is_killed_for_missing_health_and_restarted(cell_file, su
     assert "hanging on purpose" in (run.run_dir / "ticker.log").read_text()
 
 
+def test_a_service_that_does_not_stop_is_killed_once_it_has_written_its_threads_stacks(cell_file, supervise):
+    cf = cell_file([ticker(stuck_on_stop=True)])
+    run = supervise(cf, duration_s=1.0, stop_timeout_s=1.0)
+    assert run.wait(30) != 0, "a service killed at the stop makes the run fail"
+    log = messages(run.run_dir)
+    assert "stopped ticker by SIGKILL after 1 s (its threads' stacks at the end of ticker.log)" in " ".join(log), log
+    text = (run.run_dir / "ticker.log").read_text()
+    stuck = text[text.index("stuck on purpose"):]
+    assert "most recent call first" in stuck and "_stuck_until_killed" in stuck, text[-2000:]
+    assert run_json(run.run_dir)["services"]["ticker"]["exit_codes"] == [-9]
+
+
 def test_a_hung_service_is_killed_even_after_its_session_lease_expired(cell_file, supervise, wait_until):
     # A SIGSTOPped service stops answering Zenoh keep-alives too: once its lease (here 1 s, Zenoh's
     # default is 10 s, as is hrcell up's --hang-timeout) expires, its liveliness token goes. It is still

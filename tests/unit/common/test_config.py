@@ -176,7 +176,7 @@ def test_config_to_dict_of_a_built_config_lists_the_fields_left_at_their_default
     }  # fmt: skip
     ticker = config_to_dict(build_config(TickerConfig, {"rate_hz": 5}))
     assert ticker == {"rate_hz": 5.0, "arms": ["left", "right"], "crash_after_s": 0.0, "hang_after_s": 0.0,
-                      "configure_s": 0.0}
+                      "stuck_on_stop": False, "configure_s": 0.0}
 
 
 def test_the_real_service_configs_build_from_overrides():

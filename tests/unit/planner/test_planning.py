@@ -172,12 +172,10 @@ def test_a_clearance_from_the_requests_obstacles_keeps_the_motion_that_far_from_
                        pose=proto.Pose(position_m=mid))  # fmt: skip
     clear = 0.10
     target = _pick_target(p, arm)
-    found = {}
-    for clearance in (0.0, clear):
-        reply = p.plan_pick(arm, target, obstacles=[ball], obstacle_clearance_m=clearance, time_budget_s=5.0,
-                            **_homes(p, arm))  # fmt: skip
-        assert reply.success, reply.reason
-        found[clearance] = np.array([pt.position_rad for pt in reply.segments[0].trajectory.points])
+    reply = p.plan_pick(arm, target, obstacles=[ball], obstacle_clearance_m=clear, time_budget_s=5.0,
+                        **_homes(p, arm))  # fmt: skip
+    assert reply.success, reply.reason
+    move = np.array([pt.position_rad for pt in reply.segments[0].trajectory.points])
     scene = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad,
                            [Obstacle.from_shape(ball, clear)], margin_m=p.config.collision_margin_m)  # fmt: skip
 
@@ -185,9 +183,12 @@ def test_a_clearance_from_the_requests_obstacles_keeps_the_motion_that_far_from_
         return [q for q in densify(move, 0.005)
                 if min(np.linalg.norm(q - move[0]), np.linalg.norm(q - move[-1])) > p.config.relax_radius_rad]  # fmt: skip
 
-    kept = far_from_ends(found[clear])
+    kept = far_from_ends(move)
     assert kept and all(scene.valid(q) for q in kept), "the move keeps the clearance"
-    assert not all(scene.valid(q) for q in far_from_ends(found[0.0])), "without it, the move passes closer"
+    # The clearance mattered: the direct motion between the same ends passes closer. (Not the move planned
+    # without the clearance: a sampled path may keep it by chance.)
+    direct = np.vstack([move[0], move[-1]])
+    assert not all(scene.valid(q) for q in far_from_ends(direct)), "the direct motion passes closer"
 
 
 def test_a_motion_may_end_within_an_obstacles_clearance_but_not_within_the_margin(baxter):

@@ -7,6 +7,11 @@ the same run on this machine:
 - ``physics_steps_per_s``: ``scene.step()`` of ``picking-v1`` with Baxter and the worker's capsules;
 - ``render_fps_320x240`` / ``render_fps_640x480``: ``update_render`` + capture of colour, depth and
   segmentation by the camera twin (null, with ``render_error``, when no renderer is found);
+- ``render_cpu_ms_project_shader`` / ``render_cpu_ms_sapien_minimal`` and their ratio
+  ``render_cpu_ratio_project_to_sapien``: CPU time (this process, the renderer's threads included) a
+  320x240 frame of the cell takes with the camera's own shader (``twin/shaders/rgbd``) and with SAPIEN's
+  "minimal" shader, whose pictures it reproduces; two cameras in one scene, captured in alternating
+  blocks, so that both see the same machine;
 - ``robot_render_fps_full_meshes`` / ``robot_render_fps_simplified_meshes`` and their ratio
   ``render_speedup_simplified_meshes``: Baxter alone at 320x240, its visual meshes as the URDF has them
   and simplified by ``twin.visual_lod`` (what the twin renders);
@@ -64,6 +69,38 @@ def _render_fps(width: int, height: int, seconds: float) -> float:
         cam.capture()
         n += 1
     return n / (time.perf_counter() - t0)
+
+
+def _shader_cpu_ms(seconds: float, block: int = 10) -> tuple[float, float]:
+    """CPU ms a 320x240 frame of the cell: (the camera's shader, SAPIEN's "minimal" shader)."""
+    import resource
+
+    from twin.camera import SAPIEN_MINIMAL_DIR, SHADER_DIR, CameraTwin
+    from twin.camera_config import CameraConfig
+    from twin.scenes import build_scene
+
+    def cpu_s() -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    cell = build_scene("picking-v1", robot="baxter", render=True, seed=0)
+    config = CameraConfig(width_px=320, height_px=240, eye_m=(0.0, 1.0, 2.8))
+    cams = [CameraTwin(cell.scene, config, shader_dir=d) for d in (SHADER_DIR, SAPIEN_MINIMAL_DIR)]
+    cell.scene.update_render()
+    for cam in cams:
+        cam.capture()  # compiles its shaders: not timed
+    spent, frames = [0.0, 0.0], [0, 0]
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds or min(frames) == 0:
+        for i, cam in enumerate(cams):
+            c0 = cpu_s()
+            for _ in range(block):
+                cell.scene.step()
+                cell.scene.update_render()
+                cam.capture()
+            spent[i] += cpu_s() - c0
+            frames[i] += block
+    return spent[0] / frames[0] * 1e3, spent[1] / frames[1] * 1e3
 
 
 def _robot_render_fps(cell_m: float | None, seconds: float) -> float:
@@ -189,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     if problem is None:
         report["render_fps_320x240"] = _render_fps(320, 240, seconds)
         report["render_fps_640x480"] = _render_fps(640, 480, seconds)
+        ours, sapiens = _shader_cpu_ms(2 * seconds)
+        report["render_cpu_ms_project_shader"] = ours
+        report["render_cpu_ms_sapien_minimal"] = sapiens
+        report["render_cpu_ratio_project_to_sapien"] = ours / sapiens
         full = _robot_render_fps(None, seconds)
         simplified = _robot_render_fps(DEFAULT_CELL_M, seconds)
         report["robot_render_fps_full_meshes"] = full
@@ -201,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
         {"figure": "physics steps/s (picking-v1, Baxter, worker)", "value": report["physics_steps_per_s"]},
         {"figure": "render fps 320x240 (rgb + depth + segmentation)", "value": report["render_fps_320x240"]},
         {"figure": "render fps 640x480", "value": report["render_fps_640x480"]},
+        {"figure": "render CPU ms a frame, 320x240: the camera's shader", "value": report.get("render_cpu_ms_project_shader")},
+        {"figure": "render CPU ms a frame, 320x240: SAPIEN's minimal shader", "value": report.get("render_cpu_ms_sapien_minimal")},
+        {"figure": "CPU ratio, the camera's shader to SAPIEN's", "value": report.get("render_cpu_ratio_project_to_sapien")},
         {"figure": "Baxter alone, fps 320x240: meshes as in the URDF", "value": report.get("robot_render_fps_full_meshes")},
         {"figure": "Baxter alone, fps 320x240: simplified meshes", "value": report.get("robot_render_fps_simplified_meshes")},
         {"figure": "speed-up of the simplified meshes (ratio)", "value": report.get("render_speedup_simplified_meshes")},

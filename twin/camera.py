@@ -18,8 +18,12 @@ import sapien
 from proto import CameraInfo, Header, Pose, SegmentLabel
 from twin.camera_config import CameraConfig
 
-SHADER = "minimal"
-"""The SAPIEN shader pack the camera renders with (see ``CameraTwin``)."""
+SHADER_DIR = Path(__file__).parent / "shaders" / "rgbd"
+"""The camera's shader: the project's own, one pass that draws the colour, depth and ids a camera needs
+(``twin/shaders/rgbd``). Its pictures are those of SAPIEN's "minimal" shader, pixel for pixel, at less
+CPU a frame on lavapipe (``hrcell bench twin``)."""
+SAPIEN_MINIMAL_DIR = Path(sapien.__file__).parent / "vulkan_shader" / "minimal"
+"""SAPIEN's own "minimal" shader, what the camera's pictures are compared with."""
 
 # SAPIEN's camera frame is x forward, y left, z up; the optical frame is x right, y down, z forward.
 _OPTICAL_FROM_SAPIEN = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -59,13 +63,11 @@ class Frame:
 class CameraTwin:
     """A SAPIEN camera standing in for the cell's RGB-D camera."""
 
-    def __init__(self, scene: sapien.Scene, config: CameraConfig):
+    def __init__(self, scene: sapien.Scene, config: CameraConfig, shader_dir: Path = SHADER_DIR):
         self.config = config
         self.scene = scene
-        # SAPIEN's "minimal" shader: one pass, the same colour as its default shader here (ambient and
-        # plain lights, no shadows), and the depth and instance ids in one integer target, in mm, as
-        # a Kinect reports them; about 25 ms less CPU a frame than the default shader on lavapipe.
-        shader_dir = Path(sapien.__file__).parent / "vulkan_shader" / SHADER
+        # One pass (``SHADER_DIR``): the colour under the ambient and plain lights (no shadows), and
+        # the depth and instance ids in one integer target, in mm, as a Kinect reports them.
         self.camera = sapien.render.RenderCameraComponent(config.width_px, config.height_px, str(shader_dir))
         self.camera.set_fovy(config.fovy_rad, compute_x=True)
         self.camera.near, self.camera.far = 0.05, config.far_m + 1.0

@@ -50,8 +50,15 @@ class Config:
     """Rate of the ``scene/moving`` shapes for viewers (0: none)."""
     render: bool = True
     """Render the camera when a renderer exists; without one the twin says so and runs physics only."""
+    render_niceness: int = 10
+    """The ``nice`` value (0-19) of the renderer's threads (Linux): higher, the camera renders in what CPU
+    the physics and the cell's services leave; 0, it competes with them as an equal."""
     camera: CameraConfig = field(default_factory=CameraConfig)
     """The RGB-D camera."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.render_niceness <= 19:
+            raise ValueError(f"render_niceness must be 0 to 19 (a Linux nice value), got {self.render_niceness}")
 
 
 PORTS = Ports(

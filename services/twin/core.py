@@ -139,8 +139,9 @@ class TwinCore:
             if config.mode == "realtime":
                 # Real time comes first: the rasterizer draws in the CPU time physics and the cell's
                 # services leave (frames are dropped, not the simulation slowed, when there is none).
-                if n := lower_priority_of_threads_since(threads_before_rendering):
-                    log.info("the renderer's %d threads run at a lower priority than physics", n)
+                if config.render_niceness and (n := lower_priority_of_threads_since(threads_before_rendering,
+                                                                                     config.render_niceness)):  # fmt: skip
+                    log.info("the renderer's %d threads run at nice %d, below physics", n, config.render_niceness)
         self.rng = np.random.default_rng(config.seed)
         self.worker: Worker | None = None
         self.worker_body: WorkerBody | None = None

@@ -23,9 +23,12 @@ def test_bench_twin_quick_writes_every_figure(tmp_path):
     if render_error() is None:
         assert report["render_fps_320x240"] > 0 and report["render_fps_640x480"] > 0
         assert report["render_fps_320x240"] > report["render_fps_640x480"]
-        for key in ("robot_render_fps_full_meshes", "robot_render_fps_simplified_meshes", "rendered_realtime_factor"):
+        for key in ("robot_render_fps_full_meshes", "robot_render_fps_simplified_meshes", "rendered_realtime_factor",
+                    "render_cpu_ms_project_shader", "render_cpu_ms_sapien_minimal"):
             assert report[key] > 0, key
         ratio = report["robot_render_fps_simplified_meshes"] / report["robot_render_fps_full_meshes"]
         assert abs(report["render_speedup_simplified_meshes"] - ratio) < 1e-9
+        ratio = report["render_cpu_ms_project_shader"] / report["render_cpu_ms_sapien_minimal"]
+        assert abs(report["render_cpu_ratio_project_to_sapien"] - ratio) < 1e-9
     else:
         assert report["render_fps_320x240"] is None and report["render_error"]

@@ -16,9 +16,9 @@ stage's latency is its messages' arrival here minus that capture time:
   frame's capture: ``frame_to_flag`` (the worker seen, to the permit or STOP on the bus).
 
 Rates are messages a second over the window; ``real_time_factor`` is the twin's clock (simulated
-seconds) over the window's wall-clock seconds: below 1, the simulation fell behind. ``camera_hz`` is the camera's delivered rate (the target:
-15 Hz or more). A stage whose latency grows through the window does not keep up: ``*_backlog_ms`` is the
-rise of its median latency from the window's first to its last third.
+seconds) over the window's wall-clock seconds: below 1, the simulation fell behind. ``camera_hz`` is the
+camera's delivered rate (the target: 15 Hz or more). A stage whose latency grows through the window does
+not keep up: ``*_backlog_ms`` is the rise of its median latency from the window's first to its last third.
 """
 
 from __future__ import annotations

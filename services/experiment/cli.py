@@ -227,11 +227,16 @@ def cmd_picking(args: argparse.Namespace) -> int:
     wall_s = earlier_wall_s(folder) if args.report_only or resumed else None
     if not args.report_only:
         wall_s = (wall_s or 0.0) + time.monotonic() - started
-    summary = summarise(results, settings.identity(), wall_s=wall_s)
-    summary["failures"] = failures
-    summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
-    summary["sessions_planned"] = len(sessions)
-    _write_report(summary, folder, args.json)
+    try:  # a Ctrl-C now stops the report, not the runs: they are in results.jsonl already
+        summary = summarise(results, settings.identity(), wall_s=wall_s)
+        summary["failures"] = failures
+        summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
+        summary["sessions_planned"] = len(sessions)
+        _write_report(summary, folder, args.json)
+    except KeyboardInterrupt:
+        print(f"hrcell experiment: interrupted while writing the report; {len(results)} runs kept in {results_path}; "
+              "the same command with --report-only writes it", file=sys.stderr)  # fmt: skip
+        return 130
     print(f"hrcell experiment: report in {folder / 'report.md'}")
     return 130 if interrupted else 1 if failures else 0
 

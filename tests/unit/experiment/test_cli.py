@@ -64,6 +64,25 @@ def test_runs_without_their_settings_are_kept_and_refused_not_discarded(tmp_path
     assert [r.strategy for r in _load(tmp_path, settings, fresh=False)] == ["intent"]
 
 
+def test_a_ctrl_c_while_the_report_is_written_says_how_to_write_it_and_keeps_the_runs(tmp_path, monkeypatch, capsys) -> None:
+    from services.experiment import cli
+
+    folder = tmp_path / "e"
+    _experiment(folder)
+    kept = (folder / "results.jsonl").read_bytes()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_write_report", interrupted)
+    args = parse("--participants", "0", "--runs", "1", "--strategies", "tracking,intent", "--out", str(folder),
+                 "--report-only")  # fmt: skip
+    assert cli.cmd_picking(args) == 130
+    err = capsys.readouterr().err
+    assert "interrupted while writing the report; 2 runs kept in" in err and "with --report-only writes it" in err
+    assert (folder / "results.jsonl").read_bytes() == kept
+
+
 def pool(*args: str) -> int:
     parser = argparse.ArgumentParser(prog="hrcell")
     add_parser(parser.add_subparsers(dest="command"))

@@ -51,7 +51,7 @@ class Probe:
         self.alive: set[str] = set()
         self.started = threading.Event()
         self.seen: set[str] = set()
-        self.clock: list[tuple[float, int]] = []  # (arrival s, simulated time ns) while measuring
+        self.clock: list[tuple[float, int]] = []  # the first and last (arrival s, simulated ns) while measuring
 
     def _add(self, stage: str, capture_ns: int) -> None:
         now = time.time_ns()
@@ -79,12 +79,12 @@ class Probe:
     def on_clock(self, key: str, msg) -> None:
         with self.lock:
             if self.measuring:
-                self.clock.append((time.monotonic(), msg.sim_time_ns))
+                self.clock[1:] = [(time.monotonic(), msg.sim_time_ns)]
 
     def real_time_factor(self) -> float | None:
         if len(self.clock) < 2:
             return None
-        (w0, s0), (w1, s1) = self.clock[0], self.clock[-1]
+        (w0, s0), (w1, s1) = self.clock
         return (s1 - s0) / 1e9 / (w1 - w0) if w1 > w0 else None
 
     def on_reset(self, key: str, msg) -> None:

@@ -45,7 +45,8 @@ def lower_priority_of_threads_since(before: set[int], niceness: int = 10) -> int
     per thread. Meant for the renderer: lavapipe draws in threads of its own and prepares the work in
     unnamed ones, so that on a busy machine physics and the cell's services run first and the camera
     renders in what CPU time is left. Named threads (Zenoh's ``rx-0``, ``tx-0``, ...) keep theirs.
-    Returns how many threads were changed (0 off Linux)."""
+    A thread already at ``niceness`` or lower in priority is left as it is. Returns how many threads it
+    changed (0 off Linux)."""
     import os
 
     try:
@@ -58,8 +59,8 @@ def lower_priority_of_threads_since(before: set[int], niceness: int = 10) -> int
         try:
             with open(f"/proc/self/task/{tid}/comm") as f:
                 name = f.read().strip()
-            if name == unnamed or name.startswith("llvmpipe-"):
-                os.setpriority(os.PRIO_PROCESS, tid, max(niceness, os.getpriority(os.PRIO_PROCESS, tid)))
+            if (name == unnamed or name.startswith("llvmpipe-")) and os.getpriority(os.PRIO_PROCESS, tid) < niceness:
+                os.setpriority(os.PRIO_PROCESS, tid, niceness)
                 changed += 1
         except OSError:  # the thread ended meanwhile, or no permission: leave it
             continue

@@ -139,8 +139,7 @@ class TwinCore:
             if config.mode == "realtime":
                 # Real time comes first: the rasterizer draws in the CPU time physics and the cell's
                 # services leave (frames are dropped, not the simulation slowed, when there is none).
-                if config.render_niceness and (n := lower_priority_of_threads_since(threads_before_rendering,
-                                                                                     config.render_niceness)):  # fmt: skip
+                if n := lower_priority_of_threads_since(threads_before_rendering, config.render_niceness):
                     log.info("the renderer's %d threads run at nice %d, below physics", n, config.render_niceness)
         self.rng = np.random.default_rng(config.seed)
         self.worker: Worker | None = None

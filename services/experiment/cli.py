@@ -296,5 +296,9 @@ def _print_table(summary: dict) -> None:
         if st["runs"]:
             print(f"{name:<10} {st['runs']:>5} {st['collisions_total']:>10} {st['collisions_mean']:>8.2f} {st['cycle_time_median_s']:>11.1f}")
     for other in ("tracking", "detection"):
-        red, p = summary[f"reduction_vs_{other}"], summary[f"p_value_vs_{other}"]
-        print(f"intent vs {other}: reduction {'n/a' if red is None else f'{100 * red:.0f}%'}, p {'n/a' if p is None else f'{p:.3g}'}")
+        for what, of in (("", summary), (" scene by scene", summary.get("by_scene"))):
+            if of is None:
+                continue
+            red, p = of[f"reduction_vs_{other}"], of[f"p_value_vs_{other}"]
+            print(f"intent vs {other}{what}: reduction {'n/a' if red is None else f'{100 * red:.0f}%'}, "
+                  f"p {'n/a' if p is None else f'{p:.3g}'}")

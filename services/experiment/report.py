@@ -15,7 +15,9 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
   (``kpi``: the worker's body part, and whether the arm had just made a corrective motion).
 
 ``pool`` reports several experiments of one cell as one (``hrcell experiment pool``): the same summary over
-all their runs, with each experiment's own reductions and p-values beside it in ``pooled_from``.
+all their runs, with each experiment's own reductions and p-values beside it in ``pooled_from``, and the same
+reductions and tests scene by scene in ``by_scene`` (``scene_means``): experiments with one seed run the same
+scenes again, and a scene run three times is one scene's evidence, not three.
 """
 
 from __future__ import annotations
@@ -149,6 +151,30 @@ def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | No
         for r in rs:
             seen[(r.strategy, r.participant, r.run)].append(r)
     out["repeated_runs"] = repeated
+    out["by_scene"] = _by_scene(runs, shared["strategies"])
+    return out
+
+
+def scene_means(runs: list[RunResult], strategies) -> dict[str, list[float]]:
+    """Per strategy, the mean collisions of each scene's runs, in scene order. A scene is a session seed, a
+    participant and a run number (``RunResult.seed``, ``participant``, ``run``): the same for every
+    strategy, and the same again in every experiment with that seed."""
+    by: dict[str, dict[tuple[int, int, int], list[int]]] = {s: {} for s in strategies}
+    for r in runs:
+        by.setdefault(r.strategy, {}).setdefault((r.seed, r.participant, r.run), []).append(r.collisions)
+    return {s: [float(np.mean(c)) for _, c in sorted(scenes.items())] for s, scenes in by.items()}
+
+
+def _by_scene(runs: list[RunResult], strategies) -> dict:
+    """The reductions and rank-sum tests of intent's collisions with a scene as the unit (``scene_means``)."""
+    means = scene_means(runs, strategies)
+    out: dict = {"scenes": {s: len(m) for s, m in means.items()}}
+    intent = means.get("intent", [])
+    for other in ("tracking", "detection"):
+        theirs = means.get(other, [])
+        ok = bool(intent) and bool(theirs) and sum(theirs) > 0
+        out[f"reduction_vs_{other}"] = float(1.0 - np.mean(intent) / np.mean(theirs)) if ok else None
+        out[f"p_value_vs_{other}"] = _ranksum(intent, theirs) if intent and theirs else None
     return out
 
 
@@ -240,6 +266,17 @@ def _pooled_intro(summary: dict) -> list[str]:
     return lines
 
 
+def _scene_lines(by_scene: dict) -> list[str]:
+    n = by_scene["scenes"]
+    sizes = ", ".join(f"{s} {k}" for s, k in n.items())
+    lines = [f"Scene by scene (the runs of one scene, a session seed, participant and run number, averaged first, so that "
+             f"experiments with one seed, which run the same scenes again, count each scene once; scenes: {sizes}):", "",
+             "| intent against | collision reduction | p (collisions) |", "| --- | ---: | ---: |"]  # fmt: skip
+    for other in ("tracking", "detection"):
+        lines.append(f"| {other} | {_pct(by_scene.get(f'reduction_vs_{other}'))} | {_p(by_scene.get(f'p_value_vs_{other}'))} |")
+    return lines
+
+
 def markdown(summary: dict, plots: dict[str, str]) -> str:
     s = summary["settings"]
     lines = _pooled_intro(summary) if "pooled_from" in summary else [
@@ -269,6 +306,8 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         sred = stops.get(f"reduction_vs_{other}")
         lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | {_pct(sred)} | "
                      f"{_p(stops.get(f'p_value_vs_{other}'))} | {_p(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
+    if "by_scene" in summary:
+        lines += ["", *_scene_lines(summary["by_scene"])]
     t = summary["targets"]
     lines += [
         "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "

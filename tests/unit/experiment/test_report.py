@@ -123,3 +123,23 @@ def test_a_p_value_too_small_for_three_decimals_is_written_with_its_exponent():
     s = summarise(RESULTS * 20, SETTINGS)
     assert s["p_value_vs_detection"] < 1e-3
     assert f"| detection | 94% | {s['p_value_vs_detection']:.1e} |" in markdown(s, {})
+
+
+def test_a_pool_tests_scene_by_scene_so_that_a_scene_run_again_counts_once():
+    again = runs("intent", [1, 0, 0, 0], [59, 62, 58, 61]) + runs("tracking", [2, 1, 3, 2], [60, 63, 59, 64])
+    again += runs("detection", [4, 5, 3, 4], [55, 57, 56, 58])
+    # The same scenes (every run's session seed 0) in both: intent's scenes average to 0.5, 0, 0.5, 0 and
+    # tracking's to 2, 1, 3, 2. Rank-sum by hand: U = 0, mean 8; ties (0, 0), (0.5, 0.5), (2, 2) give the
+    # variance 16/12 * (9 - 18/56) = 11.571, z = 8 / 3.4017 = 2.352, p = 0.0187.
+    scenes = pool([("a", SETTINGS, RESULTS), ("b", {**SETTINGS, "seed": 1}, again)])["by_scene"]
+    assert scenes["scenes"] == {"detection": 4, "tracking": 4, "intent": 4}
+    assert scenes["reduction_vs_tracking"] == pytest.approx(1 - 0.25 / 2)
+    assert scenes["p_value_vs_tracking"] == pytest.approx(0.0187, abs=1e-4)
+    # Scenes of their own (another session seed): every run is its own scene, and the test is the runs'.
+    other = [RunResult(**{**r.to_json(), "seed": 1000}) for r in again]
+    p = pool([("a", SETTINGS, RESULTS), ("b", {**SETTINGS, "seed": 1}, other)])
+    assert p["by_scene"]["scenes"]["intent"] == 8
+    for key in ("reduction_vs_tracking", "p_value_vs_tracking", "reduction_vs_detection", "p_value_vs_detection"):
+        assert p["by_scene"][key] == pytest.approx(p[key]), key
+    text = markdown(p, {})
+    assert "Scene by scene" in text and f"| tracking | 88% | {p['p_value_vs_tracking']:.3f} |\n" in text

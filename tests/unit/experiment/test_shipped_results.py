@@ -62,5 +62,8 @@ def test_a_shipped_pool_is_the_pool_of_the_shipped_experiments_it_names(folder: 
         assert report["strategies"][name]["collisions"] == s["collisions"], name
     for key in KEYS:
         assert report[key] == pytest.approx(again[key], rel=1e-9), key
+    assert report["by_scene"]["scenes"] == again["by_scene"]["scenes"]
+    for key in KEYS[:4]:
+        assert report["by_scene"][key] == pytest.approx(again["by_scene"][key], rel=1e-9), key
     for path in report["plots"].values():
         assert (REPO / path).is_file(), path

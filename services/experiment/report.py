@@ -5,6 +5,8 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
 
 - ``reduction_vs_X``: 1 - (collisions a run with intent) / (collisions a run with X), means over their
   runs (None when X had none);
+- ``reduction_interval_vs_X``: its 95 % percentile bootstrap interval (``_reduction_interval``), the
+  spread a reader should weigh the reduction by;
 - ``p_value_vs_X``: the two-sided Wilcoxon rank-sum test of intent's collisions per run against X's (as
   HIP §IV.D; normal approximation, tie-corrected), with ``cycle_time_p_value_vs_X`` the same for cycle
   times;
@@ -52,6 +54,28 @@ def _reduction(ours: list[int], theirs: list[int]) -> float | None:
     return 1.0 - (sum(ours) / len(ours)) / (sum(theirs) / len(theirs))
 
 
+INTERVAL_LEVEL = 0.95
+INTERVAL_RESAMPLES = 4000
+
+
+def _reduction_interval(ours: list[float], theirs: list[float], *, level: float = INTERVAL_LEVEL,
+                        resamples: int = INTERVAL_RESAMPLES, seed: int = 0) -> list[float] | None:
+    """The ``level`` percentile bootstrap interval of ``_reduction``: each strategy's runs drawn again with
+    replacement, ``resamples`` times (a fixed seed, so a report written again says the same). None when
+    either side has no runs, or when more than 1 % of the draws of ``theirs`` have no collision at all (the
+    reduction is undefined there, and leaving them out would bias the interval)."""
+    if not ours or not theirs:
+        return None
+    rng = np.random.default_rng(seed)
+    a = np.asarray(ours, float)[rng.integers(len(ours), size=(resamples, len(ours)))].mean(axis=1)
+    b = np.asarray(theirs, float)[rng.integers(len(theirs), size=(resamples, len(theirs)))].mean(axis=1)
+    defined = b > 0
+    if defined.mean() < 0.99:
+        return None
+    lo, hi = np.quantile(1.0 - a[defined] / b[defined], [(1 - level) / 2, (1 + level) / 2])
+    return [float(lo), float(hi)]
+
+
 def with_defaults(settings: dict) -> dict:
     """Stored settings with what experiments from before a choice did not record: they ran the monitor."""
     return {"safety": "monitor", **settings}
@@ -86,6 +110,8 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
         ok = bool(intent) and bool(theirs)
         out[f"reduction_vs_{other}"] = _reduction([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None
         out[f"p_value_vs_{other}"] = _ranksum([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None
+        out[f"reduction_interval_vs_{other}"] = (
+            _reduction_interval([r.collisions for r in intent], [r.collisions for r in theirs]) if ok else None)
         out[f"cycle_time_p_value_vs_{other}"] = (
             _ranksum([r.cycle_time_s for r in intent], [r.cycle_time_s for r in theirs]) if ok else None)
         out.setdefault("safety_stops", {})[f"reduction_vs_{other}"] = (
@@ -175,6 +201,7 @@ def _by_scene(runs: list[RunResult], strategies) -> dict:
         ok = bool(intent) and bool(theirs) and sum(theirs) > 0
         out[f"reduction_vs_{other}"] = float(1.0 - np.mean(intent) / np.mean(theirs)) if ok else None
         out[f"p_value_vs_{other}"] = _ranksum(intent, theirs) if intent and theirs else None
+        out[f"reduction_interval_vs_{other}"] = _reduction_interval(intent, theirs)
     return out
 
 
@@ -215,6 +242,14 @@ def _p(v) -> str:
 
 def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:.0f}%"
+
+
+def _interval(v) -> str:
+    return "n/a" if v is None else f"{100 * v[0]:.0f}% to {100 * v[1]:.0f}%"
+
+
+def _level() -> str:
+    return f"{100 * INTERVAL_LEVEL:.0f} %"
 
 
 SAFETY_TEXT = {
@@ -271,9 +306,10 @@ def _scene_lines(by_scene: dict) -> list[str]:
     sizes = ", ".join(f"{s} {k}" for s, k in n.items())
     lines = [f"Scene by scene (the runs of one scene, a session seed, participant and run number, averaged first, so that "
              f"experiments with one seed, which run the same scenes again, count each scene once; scenes: {sizes}):", "",
-             "| intent against | collision reduction | p (collisions) |", "| --- | ---: | ---: |"]  # fmt: skip
+             f"| intent against | collision reduction | p (collisions) | {_level()} interval |", "| --- | ---: | ---: | ---: |"]  # fmt: skip
     for other in ("tracking", "detection"):
-        lines.append(f"| {other} | {_pct(by_scene.get(f'reduction_vs_{other}'))} | {_p(by_scene.get(f'p_value_vs_{other}'))} |")
+        lines.append(f"| {other} | {_pct(by_scene.get(f'reduction_vs_{other}'))} | {_p(by_scene.get(f'p_value_vs_{other}'))} | "
+                     f"{_interval(by_scene.get(f'reduction_interval_vs_{other}'))} |")
     return lines
 
 
@@ -299,12 +335,13 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
             f"| {name} | {st['runs']} | {st['finished']} | {st['collisions_total']} | {_fmt(st['collisions_mean'], '.2f')} | "
             f"{np.mean(st['safety_stops']):.1f} | {np.mean(st['robot_apples']):.1f} | {_fmt(st['cycle_time_median_s'], '.1f')} |"
         )
-    lines += ["", "| intent against | collision reduction | p (collisions) | safety-stop reduction | p (safety stops) | "
-              "p (cycle time) |", "| --- | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    lines += ["", f"| intent against | collision reduction | p (collisions) | {_level()} interval | safety-stop reduction | "
+              "p (safety stops) | p (cycle time) |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
     for other in ("tracking", "detection"):
         red, stops = summary.get(f"reduction_vs_{other}"), summary.get("safety_stops", {})
         sred = stops.get(f"reduction_vs_{other}")
-        lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | {_pct(sred)} | "
+        lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | "
+                     f"{_interval(summary.get(f'reduction_interval_vs_{other}'))} | {_pct(sred)} | "
                      f"{_p(stops.get(f'p_value_vs_{other}'))} | {_p(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
     if "by_scene" in summary:
         lines += ["", *_scene_lines(summary["by_scene"])]
@@ -313,7 +350,8 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         "", f"Targets (HIP §IV.D): intent cuts collisions by {100 * t['reduction_vs_tracking_min']:.0f}% or more against "
         f"tracking and {100 * t['reduction_vs_detection_min']:.0f}% against detection, p < {t['p_value_max']}, with a median "
         "cycle time no longer than detection's. p: two-sided Wilcoxon rank-sum over runs (normal approximation, "
-        "variance corrected for ties).", "",
+        f"variance corrected for ties). Interval: the reduction's {_level()} percentile bootstrap interval (each "
+        f"strategy's runs drawn again with replacement, {INTERVAL_RESAMPLES} times).", "",
         "A collision is a contact episode between the worker and the robot (contacts less than 1 s apart are one); "
         "each holds the arm in a protective stop before it continues. A safety stop is an arm's flag turning to STOP "
         "(stops of an arm less than 1 s apart are one).", "",

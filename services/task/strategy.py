@@ -76,6 +76,11 @@ def present(layout: Layout, hand: Hand, *, distance_m: float, speed_m_s: float) 
     return toward > speed_m_s
 
 
+def _present(layout: Layout, hands: Mapping[str, Hand | None], *, distance_m: float, speed_m_s: float) -> list[Hand]:
+    """The known hands that count as present (``present``)."""
+    return [h for h in hands.values() if h is not None and present(layout, h, distance_m=distance_m, speed_m_s=speed_m_s)]
+
+
 def _task_areas_of_intent(label: str) -> set[str]:
     if label == "B":
         return {"BL", "BR"}
@@ -108,9 +113,7 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
     if strategy == "detection":
         return set()
     out: set[str] = set()
-    for hand in hands.values():
-        if hand is None or not present(layout, hand, distance_m=distance_m, speed_m_s=speed_m_s):
-            continue
+    for hand in _present(layout, hands, distance_m=distance_m, speed_m_s=speed_m_s):
         now = layout.task_area_of(hand.wrist_m)
         if layout.intent_name(now) in COLLABORATIVE:
             out |= {"BL", "BR"} if now in ("BL", "BR") else {now}
@@ -125,11 +128,8 @@ def predicted_areas(layout: Layout, hands: Mapping[str, Hand | None], *, distanc
                     speed_m_s: float) -> set[str]:  # fmt: skip
     """The task areas (A, BL, BR, C) that the present hands are predicted to reach (their squeezed
     intents), without fringes: where the intent strategy's motions keep clear of (``services.task.worker``)."""
-    out: set[str] = set()
-    for hand in hands.values():
-        if hand is not None and present(layout, hand, distance_m=distance_m, speed_m_s=speed_m_s):
-            out |= _task_areas_of_intent(hand.intent)
-    return out
+    return set().union(*(_task_areas_of_intent(h.intent) for h in _present(layout, hands, distance_m=distance_m,
+                                                                            speed_m_s=speed_m_s)))  # fmt: skip
 
 
 def area_of(layout: Layout, apple: Apple) -> str:

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from services.experiment.kpi import RunResult
-from services.experiment.report import box_plots, markdown, pool, summarise
+from services.experiment.report import _reduction_interval, box_plots, markdown, pool, summarise
 
 SETTINGS = {"strategies": ["detection", "tracking", "intent"], "participants": [0, 1], "runs": 2, "max_run_s": 300.0,
             "perception": "oracle", "deploy": "deploy/cell.sim.yaml", "seed": 0, "lockstep_period_s": 0.05}
@@ -142,4 +142,29 @@ def test_a_pool_tests_scene_by_scene_so_that_a_scene_run_again_counts_once():
     for key in ("reduction_vs_tracking", "p_value_vs_tracking", "reduction_vs_detection", "p_value_vs_detection"):
         assert p["by_scene"][key] == pytest.approx(p[key]), key
     text = markdown(p, {})
-    assert "Scene by scene" in text and f"| tracking | 88% | {p['p_value_vs_tracking']:.3f} |\n" in text
+    assert "Scene by scene" in text and f"| tracking | 88% | {p['p_value_vs_tracking']:.3f} | " in text
+    lo, hi = p["by_scene"]["reduction_interval_vs_tracking"]
+    assert lo <= p["by_scene"]["reduction_vs_tracking"] <= hi
+
+
+def test_the_reduction_interval_is_the_bootstrap_spread_of_the_means():
+    # 400 runs a side, intent 0.2 collisions a run, tracking 0.4: a reduction of 0.5, whose standard error by
+    # the delta method is 0.5 * sqrt(0.16 / 400 / 0.04 + 0.24 / 400 / 0.16) = 0.0586: about 0.385 to 0.615.
+    ours, theirs = [1] * 80 + [0] * 320, [1] * 160 + [0] * 240
+    lo, hi = _reduction_interval(ours, theirs)
+    assert lo == pytest.approx(0.385, abs=0.03) and hi == pytest.approx(0.615, abs=0.03)
+    assert _reduction_interval(ours, theirs) == [lo, hi], "the same every time"
+    few = _reduction_interval(ours[::10], theirs[::10])
+    assert few[0] < lo and few[1] > hi, "fewer runs, a wider interval"
+    assert _reduction_interval(ours, [0] * 400) is None and _reduction_interval([], theirs) is None
+    # A side with so few collisions that many draws of it have none: no interval rather than a biased one.
+    assert _reduction_interval(ours, [1] + [0] * 99) is None
+
+
+def test_the_report_gives_each_reduction_its_interval():
+    s = summarise(RESULTS, SETTINGS)
+    for other in ("tracking", "detection"):
+        lo, hi = s[f"reduction_interval_vs_{other}"]
+        assert lo <= s[f"reduction_vs_{other}"] <= hi <= 1.0
+    lo, hi = s["reduction_interval_vs_tracking"]
+    assert f"| tracking | {100 * s['reduction_vs_tracking']:.0f}% | {s['p_value_vs_tracking']:.3f} | {100 * lo:.0f}% to {100 * hi:.0f}% |" in markdown(s, {})

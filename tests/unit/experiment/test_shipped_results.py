@@ -17,7 +17,8 @@ REPO = ROOT.parents[1]
 FOLDERS = sorted(p.parent for p in ROOT.glob("results*/report.json") if (p.parent / "results.jsonl").exists())
 POOLS = sorted(p.parent for p in ROOT.glob("results*/report.json") if not (p.parent / "results.jsonl").exists())
 KEYS = ("reduction_vs_tracking", "reduction_vs_detection", "p_value_vs_tracking", "p_value_vs_detection",
-        "cycle_time_p_value_vs_tracking", "cycle_time_p_value_vs_detection")
+        "reduction_interval_vs_tracking", "reduction_interval_vs_detection", "cycle_time_p_value_vs_tracking",
+        "cycle_time_p_value_vs_detection")
 
 
 def _runs(folder: Path) -> list[RunResult]:
@@ -63,7 +64,7 @@ def test_a_shipped_pool_is_the_pool_of_the_shipped_experiments_it_names(folder: 
     for key in KEYS:
         assert report[key] == pytest.approx(again[key], rel=1e-9), key
     assert report["by_scene"]["scenes"] == again["by_scene"]["scenes"]
-    for key in KEYS[:4]:
+    for key in KEYS[:6]:
         assert report["by_scene"][key] == pytest.approx(again["by_scene"][key], rel=1e-9), key
     for path in report["plots"].values():
         assert (REPO / path).is_file(), path

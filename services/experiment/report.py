@@ -47,7 +47,7 @@ def _ranksum(a: list[float], b: list[float]) -> float | None:
     return float(mannwhitneyu(a, b, alternative="two-sided", method="asymptotic", use_continuity=False).pvalue)
 
 
-def _reduction(ours: list[int], theirs: list[int]) -> float | None:
+def _reduction(ours: list[float], theirs: list[float]) -> float | None:
     """1 - our mean per run / their mean per run (means: a partial experiment has unequal runs)."""
     if not ours or not theirs or sum(theirs) == 0:
         return None
@@ -198,9 +198,8 @@ def _by_scene(runs: list[RunResult], strategies) -> dict:
     intent = means.get("intent", [])
     for other in ("tracking", "detection"):
         theirs = means.get(other, [])
-        ok = bool(intent) and bool(theirs) and sum(theirs) > 0
-        out[f"reduction_vs_{other}"] = float(1.0 - np.mean(intent) / np.mean(theirs)) if ok else None
-        out[f"p_value_vs_{other}"] = _ranksum(intent, theirs) if intent and theirs else None
+        out[f"reduction_vs_{other}"] = _reduction(intent, theirs)
+        out[f"p_value_vs_{other}"] = _ranksum(intent, theirs)
         out[f"reduction_interval_vs_{other}"] = _reduction_interval(intent, theirs)
     return out
 

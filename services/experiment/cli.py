@@ -14,6 +14,13 @@ what is done (keeping the wall time of the report it replaces). An interrupted r
 whole sessions too, and a resumed one adds the wall time of the report it finds to its own, so that the
 report's ``wall_s`` is the experiment's over all its invocations.
 
+``--jobs N`` runs N sessions at once, each its own cell on a loopback port of its own (their order is still
+participant-major; results are written as each run finishes). A session in lockstep uses about 1.5 of
+this machine's 2 cores (its services answer each step in turn, some of them in parallel), so 2 jobs here
+finish sooner but not twice as soon; the planners' search budgets are wall time, so on a loaded machine
+more motions around the worker fall back to being planned without it (each session's ``task.log`` counts
+them): compare strategies within one experiment, run with one number of jobs.
+
 ``hrcell experiment pool DIR DIR ... --out DIR``: the report of several such folders' runs together (they
 must share the cell, strategies, perception, safety and cut-off), each experiment's own figures beside it;
 the sources are read, never written.
@@ -22,6 +29,7 @@ the sources are read, never written.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import logging
 import sys
@@ -52,6 +60,16 @@ def _int_list(text: str) -> tuple[int, ...]:
     return tuple(out)
 
 
+def _jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: jobs is a number of sessions at once, 1 or more")
+    return n
+
+
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     exp = subparsers.add_parser("experiment", help="the collaborative picking experiment (HIP §IV)")
     verbs = exp.add_subparsers(dest="experiment_command", required=True, metavar="EXPERIMENT")
@@ -72,6 +90,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "only the protective stop at a contact, as on HIP's YuMi")
     p.add_argument("--max-run-s", type=float, default=None, help="cut a run off after this much simulated time (default 300)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=_jobs, default=1, metavar="N",
+                   help="sessions at once, each its own cell on its own port (default 1; see the module's doc)")
     p.add_argument("--fresh", action="store_true", help="discard the folder's earlier results")
     p.add_argument("--report-only", action="store_true",
                    help="write the report of the folder's finished sessions, and run nothing (a partial experiment)")
@@ -184,37 +204,65 @@ def cmd_picking(args: argparse.Namespace) -> int:
         results_path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in results))  # only the finished sessions
     failures = []
     interrupted = False
-    with StopSignal(stop):  # SIGTERM as Ctrl-C: the session's cell is stopped, not left running
+    lock = threading.Lock()  # results, results.jsonl, failures
+
+    def on_run(r: RunResult) -> None:
+        with lock:
+            with results_path.open("a") as f:
+                f.write(json.dumps(r.to_json()) + "\n")
+            results.append(r)
+            done = len(results)
+        rtf = r.cycle_time_s / max(r.wall_s, 1e-9)
+        who = f"participant {r.participant}, {r.strategy}, " if args.jobs > 1 else ""
+        print(f"  {who}run {r.run}: {r.collisions} collisions ({r.contacts} contacts), {r.safety_stops} safety stops, "
+              f"{r.robot_apples} apples by the robot, cycle {r.cycle_time_s:.1f} s{'' if r.finished else ' (cut off)'}; "
+              f"{r.wall_s:.0f} s wall ({rtf:.1f}x real time); {done}/{total_runs} runs", flush=True)  # fmt: skip
+
+    def session(k: int, participant: int, strategy: str) -> None:
+        """One participant's runs with one strategy: sessions until they are done (a run cut off ends one)."""
+        if stop.is_set():
+            return
+        t0 = time.monotonic()
+        print(f"[session {k}/{len(todo)}] participant {participant}, {strategy}: starting the cell", flush=True)
+        who = f" (participant {participant}, {strategy})" if args.jobs > 1 else ""
+
+        def mine() -> list[RunResult]:
+            with lock:
+                return _mine(results, strategy, participant)
+
         try:
-            for k, (participant, strategy) in enumerate(todo, 1):
-                if stop.is_set():
-                    raise KeyboardInterrupt
-                t0 = time.monotonic()
-                print(f"[session {k}/{len(todo)}] participant {participant}, {strategy}: starting the cell", flush=True)
+            while not stop.is_set() and (first := len(mine()) + 1) <= settings.runs:
+                if first > 1 and not mine()[-1].finished:
+                    print(f"  run {first - 1} was cut off{who}: a new session goes on from run {first}", flush=True)
+                got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
+                if not got and not stop.is_set():  # (stopped while its cell came up: interrupted)
+                    raise SessionError("the session ended without a run", folder / "cells")
+        except SessionError as exc:
+            with lock:
+                failures.append(f"participant {participant}, {strategy}: {exc}")
+            print(f"  failed{who}: {exc}", file=sys.stderr, flush=True)
+            return
+        if not stop.is_set():
+            print(f"  session{who} took {time.monotonic() - t0:.0f} s", flush=True)
 
-                def on_run(r: RunResult) -> None:
-                    with results_path.open("a") as f:
-                        f.write(json.dumps(r.to_json()) + "\n")
-                    results.append(r)
-                    rtf = r.cycle_time_s / max(r.wall_s, 1e-9)
-                    print(f"  run {r.run}: {r.collisions} collisions ({r.contacts} contacts), {r.safety_stops} safety stops, "
-                          f"{r.robot_apples} apples by the robot, cycle {r.cycle_time_s:.1f} s{'' if r.finished else ' (cut off)'}; "
-                          f"{r.wall_s:.0f} s wall ({rtf:.1f}x real time); {len(results)}/{total_runs} runs", flush=True)  # fmt: skip
-
-                try:
-                    while not stop.is_set() and (first := len(_mine(results, strategy, participant)) + 1) <= settings.runs:
-                        if first > 1 and not _mine(results, strategy, participant)[-1].finished:
-                            print(f"  run {first - 1} was cut off: a new session goes on from run {first}", flush=True)
-                        got = run_session(settings, strategy, participant, folder / "cells", on_run=on_run, stop=stop, first_run=first)
-                        if not got and not stop.is_set():  # (stopped while its cell came up: interrupted)
-                            raise SessionError("the session ended without a run", folder / "cells")
-                except SessionError as exc:
-                    failures.append(f"participant {participant}, {strategy}: {exc}")
-                    print(f"  failed: {exc}", file=sys.stderr, flush=True)
-                    continue
-                if stop.is_set():
-                    raise KeyboardInterrupt
-                print(f"  session took {time.monotonic() - t0:.0f} s", flush=True)
+    with StopSignal(stop):  # SIGTERM as Ctrl-C: the sessions' cells are stopped, not left running
+        try:
+            if args.jobs == 1:
+                for k, (participant, strategy) in enumerate(todo, 1):
+                    if stop.is_set():
+                        raise KeyboardInterrupt
+                    session(k, participant, strategy)
+            else:
+                with concurrent.futures.ThreadPoolExecutor(args.jobs, thread_name_prefix="experiment-session") as pool_:
+                    futures = [pool_.submit(session, k, p, s) for k, (p, s) in enumerate(todo, 1)]
+                    try:
+                        for f in futures:
+                            while not f.done():  # a wait with a timeout, so that Ctrl-C reaches this thread
+                                concurrent.futures.wait([f], timeout=0.5)
+                            f.result()
+                    except BaseException:
+                        stop.set()  # before the pool waits for its sessions: they stop their cells
+                        raise
             if stop.is_set():
                 raise KeyboardInterrupt
         except KeyboardInterrupt:

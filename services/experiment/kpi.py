@@ -16,12 +16,18 @@ import re
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 
+from proto.task import PHASES
+
 EPISODE_GAP_S = 1.0
 """Contacts closer together than this (s) are one collision."""
 CORRECTION_WINDOW_S = 4.0
 """A collision this soon (s) after a corrective flag of the arm it touched counts as after a correction
 (a corrective motion to a new target or home takes 2-4 s)."""
 CORRECTIVE = ("SWITCH", "AVOID", "HOME")
+CLOSE_CALL_M = 0.05
+"""An arm this near the worker (the safety service's minimum distance, m) is a close call: collisions
+are rare (a few a run at most), close calls several times as common, so they tell settings apart on
+fewer runs."""
 
 
 @dataclass
@@ -47,6 +53,14 @@ class RunResult:
     """Collisions by the worker's body part of their first contact (head, torso, upper_arm, forearm, hand)."""
     collisions_after_correction: int = 0
     """Collisions within ``CORRECTION_WINDOW_S`` after a corrective flag of the arm touched."""
+    close_calls: int = 0
+    """Episodes (``episode_gap_s``) of an arm within ``CLOSE_CALL_M`` of the worker, by the safety service's
+    minimum distance (its body model of the tracked skeleton); a collision is one too, when seen."""
+    min_distance_m: float | None = None
+    """The least human-robot distance the safety service published during the run, m."""
+    collision_phases: dict[str, int] = field(default_factory=dict)
+    """Collisions by the phase (``proto.task.PHASES``) the arm touched was in at their first contact, by the
+    task's status then ("unknown" before the task's first status)."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -89,8 +103,12 @@ class Session:
     run_start_s: float | None = None
     _contacts: list[float] = field(default_factory=list)
     _contact_of: list[tuple[str, str]] = field(default_factory=list)  # (body part, arm) of each contact
+    _contact_phase: list[str] = field(default_factory=list)  # the touched arm's phase at each contact
+    _phase: dict[str, str] = field(default_factory=dict)  # arm -> its phase in the task's latest status
     _corrected: dict[str, float] = field(default_factory=dict)  # arm -> when it last showed a corrective flag (s)
     _stops: int = 0
+    _close_at: list[float] = field(default_factory=list)  # when an arm came within CLOSE_CALL_M
+    _min_distance_m: float | None = None
     _flags: dict[str, str] = field(default_factory=dict)
     _stop_ended: dict[str, float] = field(default_factory=dict)  # arm -> when its last STOP ended (s)
     _wall_start: float = 0.0
@@ -112,17 +130,30 @@ class Session:
         if self.results:
             return
         self.run_start_s, self._wall_start = t_s, wall_s
-        self._contacts, self._contact_of, self._stops, self._robot_apples = [], [], 0, 0
+        self._contacts, self._contact_of, self._contact_phase, self._stops, self._robot_apples = [], [], [], 0, 0
+        self._close_at, self._min_distance_m = [], None
 
     def on_collision(self, t_s: float, human_link: str = "", arm: str = "") -> None:
         if self.run_start_s is not None:
             self._contacts.append(t_s)
             self._contact_of.append((body_part(human_link), arm))
+            self._contact_phase.append(self._phase.get(arm, "unknown"))
 
-    def on_task_flag(self, arm: str, flag: str, t_s: float) -> None:
-        """The task's flag for an arm at ``t_s`` (its status)."""
+    def on_task_flag(self, arm: str, flag: str, t_s: float, phase: int | None = None) -> None:
+        """The task's flag (and phase, ``proto.task.PHASES``) for an arm at ``t_s`` (its status)."""
+        if phase is not None:
+            self._phase[arm] = PHASES.get(phase, str(phase))
         if flag in CORRECTIVE:
             self._corrected[arm] = t_s
+
+    def on_distance(self, arm: str, distance_m: float, t_s: float) -> None:
+        """The safety service's minimum distance between the worker and an arm at ``t_s``."""
+        if self.run_start_s is None or not distance_m == distance_m:  # (NaN: no worker seen)
+            return
+        if self._min_distance_m is None or distance_m < self._min_distance_m:
+            self._min_distance_m = distance_m
+        if distance_m < CLOSE_CALL_M:
+            self._close_at.append(t_s)
 
     def on_flag(self, arm: str, flag: str, t_s: float) -> None:
         """An arm's flag at ``t_s``."""
@@ -153,6 +184,7 @@ class Session:
     def _close(self, t_s: float, wall_s: float, *, finished: bool) -> RunResult:
         starts = episode_starts(self._contacts, self.episode_gap_s)
         parts = Counter(self._contact_of[i][0] for i in starts)
+        phases = Counter(self._contact_phase[i] for i in starts)
         after = sum(0 <= self._contacts[i] - self._corrected.get(self._contact_of[i][1], -1e9) <= CORRECTION_WINDOW_S
                     for i in starts)  # fmt: skip
         r = RunResult(
@@ -161,9 +193,11 @@ class Session:
             safety_stops=self._stops, cycle_time_s=t_s - self.run_start_s, finished=finished,
             robot_apples=self._robot_apples, start_s=self.run_start_s, wall_s=wall_s - self._wall_start,
             perception=self.perception, seed=self.seed, collision_parts=dict(sorted(parts.items())),
-            collisions_after_correction=after,
+            collisions_after_correction=after, collision_phases=dict(sorted(phases.items())),
+            close_calls=episodes(self._close_at, self.episode_gap_s), min_distance_m=self._min_distance_m,
         )  # fmt: skip
         self.results.append(r)
         self.run_start_s, self._wall_start = t_s, wall_s
-        self._contacts, self._contact_of, self._stops, self._robot_apples = [], [], 0, 0
+        self._contacts, self._contact_of, self._contact_phase, self._stops, self._robot_apples = [], [], [], 0, 0
+        self._close_at, self._min_distance_m = [], None
         return r

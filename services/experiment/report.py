@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.experiment.kpi import RunResult
+from services.experiment.kpi import CLOSE_CALL_M, RunResult
 
 TARGETS = {"reduction_vs_tracking_min": 0.38, "reduction_vs_detection_min": 0.70, "p_value_max": 0.05}
 
@@ -101,6 +101,9 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             "cycle_time_median_s": float(np.median(cycle)) if runs else None,
             "collision_parts": dict(sorted(sum((Counter(r.collision_parts) for r in runs), Counter()).items())),
             "collisions_after_correction": int(sum(r.collisions_after_correction for r in runs)),
+            "close_calls": [r.close_calls for r in runs],
+            "close_calls_mean": float(np.mean([r.close_calls for r in runs])) if runs else None,
+            "distance_measured": sum(r.min_distance_m is not None for r in runs),
         }
     out = {"strategies": strategies, "perception": settings["perception"], "safety": with_defaults(settings)["safety"],
            "settings": settings}
@@ -118,6 +121,11 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             _reduction([r.safety_stops for r in intent], [r.safety_stops for r in theirs]) if ok else None)
         out["safety_stops"][f"p_value_vs_{other}"] = (
             _ranksum([r.safety_stops for r in intent], [r.safety_stops for r in theirs]) if ok else None)
+        near_ok = ok and all(r.min_distance_m is not None for r in intent + theirs)  # (older runs did not record them)
+        out.setdefault("close_calls", {})[f"reduction_vs_{other}"] = (
+            _reduction([r.close_calls for r in intent], [r.close_calls for r in theirs]) if near_ok else None)
+        out["close_calls"][f"p_value_vs_{other}"] = (
+            _ranksum([r.close_calls for r in intent], [r.close_calls for r in theirs]) if near_ok else None)
     if intent and by.get("detection"):
         out["intent_cycle_time_not_longer_than_detection"] = (
             strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
@@ -342,6 +350,13 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | "
                      f"{_interval(summary.get(f'reduction_interval_vs_{other}'))} | {_pct(sred)} | "
                      f"{_p(stops.get(f'p_value_vs_{other}'))} | {_p(summary.get(f'cycle_time_p_value_vs_{other}'))} |")  # fmt: skip
+    near = summary.get("close_calls", {})
+    if any(near.get(f"reduction_vs_{o}") is not None for o in ("tracking", "detection")):
+        per = ", ".join(f"{n} {_fmt(st.get('close_calls_mean'), '.2f')}" for n, st in summary["strategies"].items() if st["runs"])
+        vs = "; ".join(f"{_pct(near.get(f'reduction_vs_{o}'))} against {o} (p {_p(near.get(f'p_value_vs_{o}'))})"
+                       for o in ("tracking", "detection") if near.get(f"reduction_vs_{o}") is not None)  # fmt: skip
+        lines += ["", f"Close calls (an arm within {100 * CLOSE_CALL_M:.0f} cm of the worker by the safety service's "
+                  f"distance; episodes as collisions) a run: {per}; intent's reduction {vs}."]  # fmt: skip
     if "by_scene" in summary:
         lines += ["", *_scene_lines(summary["by_scene"])]
     t = summary["targets"]

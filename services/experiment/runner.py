@@ -21,12 +21,14 @@ folder.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from common.bus import Bus, BusOptions, free_loopback_endpoint
 from common.deploy import Deployment, load_deployment
@@ -46,6 +48,12 @@ force slow and stop the arms near the worker). ``contact``: neither acts (``safe
 the fail-safe stops on stale inputs stay, and a contact still costs the arm its protective stop."""
 LOCKSTEP_SERVICES = ("intent", "safety", "arm", "task")
 LEFT_OUT = ("recorder",)
+EVENTS = "events.jsonl"
+"""In a session's run folder: its timeline as the probe saw it on the bus, one JSON object a line, each with
+``t_s`` (simulated) and ``kind``: ``collision`` (the arm, the links, where, the worker's wrists then),
+``task`` (an arm's phase, flag or target area changed), ``intent`` (a hand's squeezed label changed),
+``reset``."""
+WRISTS = ("wrist_left", "wrist_right")
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,20 @@ class _Probe:
     lock: threading.Lock = field(default_factory=threading.Lock)
     advanced_at: float = field(default_factory=time.monotonic)
     last_step: int = -1
+    events: IO[str] | None = None
+    """Where the session's timeline goes (``EVENTS``), one JSON object a line; None: nowhere."""
+    _last: dict[str, tuple] = field(default_factory=dict)
+    _wrists: dict[str, list[float]] = field(default_factory=dict)
+
+    def _log(self, kind: str, t_s: float, **fields) -> None:
+        if self.events is not None:
+            self.events.write(json.dumps({"t_s": round(t_s, 3), "kind": kind, **fields}) + "\n")
+
+    def _changed(self, key: str, value: tuple) -> bool:
+        if self._last.get(key) == value:
+            return False
+        self._last[key] = value
+        return True
 
     def on_clock(self, key: str, tick) -> None:
         self.clock.on_clock(key, tick)
@@ -139,19 +161,35 @@ class _Probe:
 
     def on_collision(self, key: str, msg) -> None:
         with self.lock:
-            self.session.on_collision(self.clock.time_of(msg.header), msg.human_link, msg.arm)
+            t = self.clock.time_of(msg.header)
+            self.session.on_collision(t, msg.human_link, msg.arm)
+            self._log("collision", t, arm=msg.arm, human_link=msg.human_link, robot_link=msg.robot_link,
+                      position_m=[round(v, 3) for v in msg.position_m], wrists_m=self._wrists)  # fmt: skip
 
     def on_task(self, key: str, msg) -> None:
         with self.lock:
             t = self.clock.time_of(msg.header)
             for arm in msg.arms:
-                self.session.on_task_flag(arm.arm, str(arm.flag), t)
+                self.session.on_task_flag(arm.arm, str(arm.flag), t, arm.phase)
+                if self._changed(f"task:{arm.arm}", (arm.phase, str(arm.flag), arm.target_area)):
+                    self._log("task", t, arm=arm.arm, phase=arm.phase, flag=str(arm.flag), target_area=arm.target_area)
+
+    def on_intent(self, key: str, msg) -> None:
+        with self.lock:
+            if self._changed(f"intent:{msg.hand}", (msg.squeezed,)):
+                self._log("intent", self.clock.time_of(msg.header), hand=msg.hand, squeezed=msg.squeezed)
+
+    def on_skeleton(self, key: str, msg) -> None:
+        with self.lock:
+            self._wrists = {j.name: [round(v, 3) for v in j.xyz_m] for j in msg.joints if j.name in WRISTS}
 
     def on_safety(self, key: str, msg) -> None:
         with self.lock:
             t = self.clock.time_of(msg.header)
             for arm in msg.arms:
                 self.session.on_flag(arm.arm, "STOP" if arm.flag == Flag.STOP else str(arm.flag), t)
+                if arm.closest_human_link:  # (none: no worker to measure, the arm stopped for that)
+                    self.session.on_distance(arm.arm, arm.min_distance_m, t)
 
     def on_reset(self, key: str, msg) -> None:
         with self.lock:
@@ -159,8 +197,9 @@ class _Probe:
                 self.session.start(self.clock.now_s, time.monotonic())
                 self.session.on_start_signal(self.clock.time_of(msg.header), time.monotonic())
                 return
-            self.session.on_reset(self.clock.time_of(msg.header), time.monotonic(), finished=msg.finished,
-                                  robot_apples=msg.robot_apples)  # fmt: skip
+            t = self.clock.time_of(msg.header)
+            self._log("reset", t, finished=msg.finished, robot_apples=msg.robot_apples)
+            self.session.on_reset(t, time.monotonic(), finished=msg.finished, robot_apples=msg.robot_apples)
 
 
 def run_session(settings: Settings, strategy: str, participant: int, run_dir: Path,
@@ -175,7 +214,9 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
     session = Session(strategy, participant, settings.max_run_s, perception=settings.perception,
                       seed=settings.session_seed(participant, first_run), first_run=first_run)  # fmt: skip
     wanted = settings.runs - first_run + 1
-    probe = _Probe(session)
+    Path(sup.run_dir).mkdir(parents=True, exist_ok=True)
+    events = open(Path(sup.run_dir) / EVENTS, "w")
+    probe = _Probe(session, events=events)
     halt = threading.Event()
     codes: list[int] = []
     thread = threading.Thread(target=lambda: codes.append(sup.run(stop=halt)), name="experiment-cell", daemon=True)
@@ -189,6 +230,8 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
                 bus.subscribe_stream(topics.RESET, "twin", callback=probe.on_reset),
                 bus.subscribe_stream(topics.SAFETY, "safety", callback=probe.on_safety),
                 bus.subscribe_stream(topics.TASK_STATUS, "task", callback=probe.on_task),
+                bus.subscribe_stream(topics.INTENT, "intent", callback=probe.on_intent),
+                bus.subscribe_stream(topics.SKELETON, "twin", callback=probe.on_skeleton),
             ]
             probe.advanced_at = time.monotonic() + 120.0  # bringing the cell up takes a while; then stall_s applies
             while True:
@@ -214,6 +257,9 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
     finally:
         halt.set()
         thread.join(60)
+        with probe.lock:
+            probe.events = None
+        events.close()
     if sup.failed and len(session.results) < wanted and not (session.results and not session.results[-1].finished):
         if stop is None or not stop.is_set():
             raise SessionError("a service failed", sup.run_dir)

@@ -22,8 +22,9 @@ def experiment(*args: str, timeout_s: float = 500.0) -> subprocess.CompletedProc
 
 def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_and_resumes(tmp_path: Path) -> None:
     out, folder = tmp_path / "out.json", tmp_path / "exp"
-    r = experiment("--quick", "--json", out, "--out", folder)
+    r = experiment("--quick", "--json", out, "--out", folder, "--jobs", "2")  # two sessions at once, each its own cell
     assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.count("starting the cell") == 3 and r.stdout.count("took") == 3
     report = json.loads(out.read_text())
     assert report["perception"] == "oracle" and report["failures"] == []
     for name in ("detection", "tracking", "intent"):
@@ -43,6 +44,15 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     assert len(cells) == 3 and all(json.loads((c / "run.json").read_text())["ok"] for c in cells)
     lines = (folder / "results.jsonl").read_text().splitlines()
     assert len(lines) == 3
+    # Each session's timeline, as the probe saw it on the bus: the arms' phases, the intents, the reset.
+    for c in cells:
+        events = [json.loads(x) for x in (c / "events.jsonl").read_text().splitlines()]
+        kinds = {e["kind"] for e in events}
+        assert {"task", "intent", "reset"} <= kinds and kinds <= {"task", "intent", "reset", "collision"}
+        assert all(e["t_s"] >= 0 for e in events)
+        assert {e["arm"] for e in events if e["kind"] == "task"} == {"left", "right"}
+        assert {e["hand"] for e in events if e["kind"] == "intent"} == {"left", "right"}
+        assert sum(e["kind"] == "collision" for e in events) >= json.loads(lines[cells.index(c)])["contacts"]
 
     # Run again: every session is done, so nothing runs and the same results come out.
     again = experiment("--quick", "--json", out, "--out", folder, timeout_s=60.0)
@@ -64,6 +74,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     (["--strategies", "detection,psychic"], "strategies must be among detection, tracking, intent"),
     (["--participants", "a-b"], "participants are numbers and ranges"),
     (["--runs", "0"], "runs must be 1 or more"),
+    (["--jobs", "0"], "jobs is a number of sessions at once, 1 or more"),
     (["--perception", "psychic"], "argument --perception: invalid choice: 'psychic'"),
 ])  # fmt: skip
 def test_bad_settings_are_refused_with_the_reason(tmp_path: Path, args, reason) -> None:

@@ -56,6 +56,38 @@ def test_each_collision_is_put_down_to_its_first_contacts_body_part_and_to_a_cor
     assert RunResult(**old).collision_parts == {} and RunResult(**old).collisions_after_correction == 0
 
 
+def test_each_collision_is_put_down_to_the_phase_the_touched_arm_was_in_at_its_first_contact():
+    s = Session("intent", 0, max_run_s=300.0)
+    s.start(0.0, wall_s=0.0)
+    s.on_collision(1.0, "hand_left", "left")  # no status from the task yet
+    s.on_task_flag("left", "GO", 2.0, 0)
+    s.on_task_flag("right", "GO", 2.0, 3)
+    s.on_collision(3.0, "hand_left", "left")  # approaching
+    s.on_task_flag("left", "GO", 3.5, 1)
+    s.on_collision(3.6, "hand_left", "left")  # the same collision (0.6 s after): its first contact decides
+    s.on_collision(6.0, "forearm_right", "right")  # to the buffer
+    s.on_task_flag("left", "HOME", 7.0)  # a status without the phase keeps the last one
+    s.on_collision(9.0, "head", "left")
+    r = s.on_reset(20.0, 5.0, finished=True)
+    assert r.collisions == 4
+    assert r.collision_phases == {"approach": 1, "descend_and_grasp": 1, "to_buffer": 1, "unknown": 1}
+    s.on_collision(21.0, "head", "left")  # the next run: phases carry over, contacts do not
+    assert s.on_reset(30.0, 6.0, finished=True).collision_phases == {"descend_and_grasp": 1}
+
+
+def test_close_calls_are_episodes_of_an_arm_within_5_cm_of_the_worker():
+    s = Session("tracking", 0, max_run_s=300.0)
+    s.on_distance("left", 0.01, 0.5)  # before the run: not counted
+    s.start(1.0, wall_s=0.0)
+    for t, d in ((2.0, 0.30), (3.0, 0.049), (3.5, 0.02), (4.2, 0.04), (4.3, 0.08), (9.0, 0.03), (9.5, float("nan"))):
+        s.on_distance("right", d, t)  # 3.0-4.2 s one episode (each within 1 s of the last), 9.0 s another
+    s.on_distance("left", 0.05, 12.0)  # exactly 5 cm: not closer than it
+    r = s.on_reset(20.0, 5.0, finished=True)
+    assert r.close_calls == 2 and r.min_distance_m == 0.02
+    r2 = s.on_reset(30.0, 6.0, finished=True)  # the next run starts afresh
+    assert r2.close_calls == 0 and r2.min_distance_m is None
+
+
 def test_a_run_that_does_not_end_is_cut_off_unfinished_at_max_run_s():
     s = Session("tracking", 0, max_run_s=90.0)
     s.start(0.0, wall_s=0.0)

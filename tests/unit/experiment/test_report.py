@@ -168,3 +168,26 @@ def test_the_report_gives_each_reduction_its_interval():
         assert lo <= s[f"reduction_vs_{other}"] <= hi <= 1.0
     lo, hi = s["reduction_interval_vs_tracking"]
     assert f"| tracking | {100 * s['reduction_vs_tracking']:.0f}% | {s['p_value_vs_tracking']:.3f} | {100 * lo:.0f}% to {100 * hi:.0f}% |" in markdown(s, {})
+
+
+def test_close_calls_are_reduced_and_tested_as_collisions_are_when_every_run_measured_them():
+    import dataclasses
+
+    def near(rs, calls):
+        return [dataclasses.replace(r, close_calls=c, min_distance_m=0.01 if c else 0.2) for r, c in zip(rs, calls)]
+
+    results = (near(runs("intent", [0, 0, 1, 0], [60] * 4), [1, 0, 2, 1]) + near(runs("tracking", [2, 1, 3, 2], [60] * 4), [4, 2, 4, 6])
+               + runs("detection", [4, 5, 3, 4], [55] * 4))  # fmt: skip
+    s = summarise(results, SETTINGS)
+    assert s["strategies"]["intent"]["close_calls"] == [1, 0, 2, 1] and s["strategies"]["tracking"]["close_calls_mean"] == 4.0
+    assert s["close_calls"]["reduction_vs_tracking"] == pytest.approx(1 - 1 / 4)
+    # Ranks of 0, 1, 1, 2 (intent) among 2, 4, 4, 6 (tracking): 1, 2.5, 2.5, 4.5 (the 2s tie across): R = 10.5;
+    # ties 1 x 2, 2 x 2, 4 x 2: sum 6 + 6 + 6.
+    z = (10.5 - 18) / math.sqrt(16 / 12 * (9 - 18 / 56))
+    assert s["close_calls"]["p_value_vs_tracking"] == pytest.approx(math.erfc(abs(z) / math.sqrt(2)), rel=1e-9)
+    # Detection's runs did not measure the distance (results from before): no figure against it.
+    assert s["close_calls"]["reduction_vs_detection"] is None and s["close_calls"]["p_value_vs_detection"] is None
+    assert s["strategies"]["detection"]["distance_measured"] == 0
+    text = markdown(s, {})
+    assert "Close calls (an arm within 5 cm" in text and "intent 1.00" in text and "75% against tracking" in text
+    assert "against detection" not in text.split("Close calls")[1].split("\n")[0]

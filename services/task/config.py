@@ -28,6 +28,17 @@ class Config:
     """A hand moving toward the collaborative region faster than this counts as present."""
     intent_max_age_s: float = 0.5
     """An intent older than this is unknown."""
+    intent_likely_frames: float = 1.0
+    """Under intent, the arms also keep out of the collaborative areas a present hand is likely to reach:
+    those whose predicted probabilities over the horizon add up to this many frames or more
+    (``strategy.likely_areas``), while the prediction lasts (no hold, no fringe); 0: only the squeezed
+    label. The squeezed label comes late: on 4 evaluation participants, of the hands that entered an area
+    0.15 / 0.30 / 0.45 / 0.60 s later, 49 / 35 / 18 / 9 % had it as their squeezed label; at 1.2 frames
+    74 / 62 / 36 / 23 % had it as a likely area, at 0.8 frames 83 / 72 / 50 / 33 % (an area not entered
+    within the horizon: 0.3 %, 1.3 %, 3.2 % of the windows). With the 2 s hold of the squeezed label the
+    arms had almost no free apple (none picked in 4 runs); without it, on 32 runs a strategy of new scenes
+    (seed 4, participants 0-15, 2 runs each), collisions a run tracking 0.22, intent 0.16, robot apples
+    1.25 and 1.28, close calls (5 cm) 5.4 and 5.4."""
     skeleton_max_age_s: float = 0.5
     """A skeleton older than this: the hands are unknown (the worker is ignored by the strategy; safety
     stops the arms on a stale skeleton anyway)."""
@@ -76,6 +87,8 @@ class Config:
             raise ValueError(f"strategy {self.strategy!r} is not one of {', '.join(STRATEGIES)}")
         if self.decision_hz <= 0:
             raise ValueError("decision_hz must be above 0")
+        if not self.intent_likely_frames >= 0:
+            raise ValueError(f"intent_likely_frames must be >= 0, got {self.intent_likely_frames}")
         if not self.occupied_margin_m >= 0:
             raise ValueError(f"occupied_margin_m must be >= 0, got {self.occupied_margin_m}")
         for name in ("worker_clearance_m", "worker_horizon_s", "predicted_height_m", "watch_horizon_s", "watch_clearance_m",

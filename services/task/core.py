@@ -15,8 +15,9 @@ done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for 
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
 SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area,
 away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so
-configured) until a target is free. SLOW and STOP are the safety service's: the arm service slows and
-pauses the motion and then resumes the same trajectory.
+configured) until a target is free. An arm going down to its target when the gripper's area becomes
+occupied goes straight back up (``CycleConfig.escape_descent``). SLOW and STOP are the safety
+service's: the arm service slows and pauses the motion and then resumes the same trajectory.
 
 The running motion is watched (``CycleConfig.watch_worker``): every tick, the next stretch of the
 trajectory the arm executes is checked against the worker as it is now (``Motion.blocked_ahead``); when
@@ -136,6 +137,11 @@ class CycleConfig:
     0.13, 31.9 s; 0.08 m 0.75, 0.13, 30.7 s; 0.2 m 1.38, 0.13, 37.2 s: the robot picks more, but it is
     slower than the worker, who waits for it (an apple under an arm is not the worker's), and the cycle
     is longer."""
+    escape_descent: bool = True
+    """An arm going down to its target (phase 1, before its fingers close) whose gripper is over an occupied
+    area rises straight back to the approach height at once (AVOID; no ``correction_interval_s`` to wait
+    for), then takes another target: a hand reaching there finds the gripper, low and still while it
+    opens, at the height of the apples (on 8 runs of the tuning scenes, 3 of intent's 5 collisions came then)."""
     max_hold_s: float = 2.0
     """Held this long for the worker, an arm takes its motion as the planner gives it, s (the worker may
     stand still next to the goal)."""
@@ -215,6 +221,8 @@ class ArmCycle:
     watch_replans: int = 0
     watch_holds: int = 0
     watch_switches: int = 0
+    escapes: int = 0
+    """Descents given up because the gripper's area became occupied (``CycleConfig.escape_descent``)."""
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -302,6 +310,8 @@ class ArmCycle:
             self._start_pick(apples, occupied, taken, motion, actions)
             self.reason = f"target {gone} gone"
             return actions
+        if self._escape(view, occupied, motion, actions):
+            return actions
         if self.moving:
             if view.execution == ExecutionState.ABORTED:
                 # The arm refused the motion: give the pick up (opening the gripper) and start again.
@@ -357,6 +367,27 @@ class ArmCycle:
         if here:
             self._target_seen_s = now_s
         return now_s - self._target_seen_s >= self.config.target_lost_s
+
+    def _escape(self, view: ArmView, occupied: set[str], motion: Motion, actions: list[Action]) -> bool:
+        """Phase 1 before the fingers close, the gripper over an occupied area: back up to the approach
+        height (``CycleConfig.escape_descent``); True when the rise was sent."""
+        c = self.config
+        if (not c.escape_descent or self.phase != Phase.DESCEND or self.target is None or self._gripper_step == "close"
+                or view.arm_area is None or view.arm_area not in occupied or view.gripper_m is None):
+            return False
+        rise = float(self.target.centre_m[2] + c.approach_height_m - np.asarray(view.gripper_m, float)[2])
+        if rise > c.line_done_m:
+            if not self._send_line(motion, view, Phase.APPROACH, actions, rise):
+                return False
+        else:  # still at the approach height (the gripper opening): no descent, and nothing to undo
+            self.phase, self.moving = Phase.APPROACH, False
+        self.flag = Flag.AVOID
+        self.target, self._gripper_step, self.wait_until_s = None, "", self._now_s
+        self._after_avoid = True
+        self._corrected_at_s = self._now_s
+        self.escapes += 1
+        self.reason = f"the gripper's area {view.arm_area} is occupied: up from the descent"
+        return True
 
     def _correct(self, view: ArmView, apples, occupied, taken, motion: Motion, actions: list[Action]) -> None:
         """While moving toward a target that can still change: the strategy's flag."""

@@ -26,7 +26,8 @@ from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
 from services.task.motion import BusMotion, area_below
-from services.task.strategy import Apple, Hand, OccupancyStats, occupied_areas, predicted_areas
+from services.task.strategy import (Apple, Hand, OccupancyStats, likely_areas, likely_task_areas, occupied_areas,
+                                   predicted_areas)
 from services.task.worker import BadSkeleton, Bodies, area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
@@ -52,7 +53,7 @@ class Task(Service[Config]):
         self._skeletons: list[tuple[float, proto.Skeleton, float]] = []
         """The two newest skeletons: (when they arrived, the frame, when it was captured), s."""
         self._bodies = Bodies()
-        self._intent: dict[str, tuple[float, str]] = {}
+        self._intent: dict[str, tuple[float, str, frozenset[str]]] = {}
         self._resets = 0
         self._sent_seq: dict[str, int] = {}
         self._sent_duration: dict[str, float] = {}
@@ -90,6 +91,9 @@ class Task(Service[Config]):
             self.log.info("running motions checked against the worker %d times (%d failed to answer): %d met it (the "
                           "last: %s); %d planned again around it, %d holds", m.watch_checks, m.watch_errors,
                           m.watch_blocked, m.last_block or "-", replans, holds)  # fmt: skip
+        escapes = sum(c.escapes for c in self.cycles.values())
+        if escapes:
+            self.log.info("descents given up for an occupied area: %d", escapes)
         if self.occupancy.decisions and self.config.strategy != "detection":
             self.log.info("%s", self.occupancy.summary(self.config.occupied_hold_s))
         if self._decide_s:
@@ -139,8 +143,9 @@ class Task(Service[Config]):
                 self.bus.stats.reject(key, exc.reason)  # the wrists may still serve the strategy
 
     def _on_intent(self, key: str, msg: proto.HandIntent) -> None:
+        likely = likely_areas(msg.probabilities, msg.areas, self.config.intent_likely_frames)
         with self._lock:
-            self._intent[msg.hand] = (self._now(), msg.squeezed)
+            self._intent[msg.hand] = (self._now(), msg.squeezed, likely)
 
     def _on_reset(self, key: str, msg: proto.ResetEvent) -> None:
         with self._lock:
@@ -163,8 +168,9 @@ class Task(Service[Config]):
             dt = t_newest - t_older
             if q is not None and dt > 0:
                 v = (p - q) / dt
-            t, label = self._intent.get(hand, (0.0, UNKNOWN))
-            out[hand] = Hand(p, v, label if now - t <= self.config.intent_max_age_s else UNKNOWN)
+            t, label, likely = self._intent.get(hand, (0.0, UNKNOWN, frozenset()))
+            fresh = now - t <= self.config.intent_max_age_s
+            out[hand] = Hand(p, v, label if fresh else UNKNOWN, likely if fresh else frozenset())
         return out
 
     def apples(self) -> list[Apple]:
@@ -213,6 +219,9 @@ class Task(Service[Config]):
         for area in seen:
             self._occupied_at[area] = now
         occupied = {a for a, t in self._occupied_at.items() if now - t <= self.config.occupied_hold_s}
+        if self.config.strategy == "intent":  # while the prediction lasts, no hold
+            occupied |= likely_task_areas(self.layout, hands, distance_m=self.config.presence_distance_m,
+                                          speed_m_s=self.config.presence_speed_m_s)  # fmt: skip
         avoid = [] if self.config.strategy == "detection" else [h.wrist_m for h in hands.values() if h is not None]
         self.occupancy.count(self.layout, seen, occupied, apples, self.cycles)
         self._plan_around_worker(now, hands)

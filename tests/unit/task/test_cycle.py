@@ -157,6 +157,36 @@ def test_avoid_evades_up_and_away_from_the_nearest_wrist_or_straight_up_when_tha
             assert run.m.calls[-1] == ("line", "left", 0.12, (0.0, 0.10))
 
 
+def test_a_descent_into_an_area_that_becomes_occupied_goes_back_up_at_once_and_takes_another_target():
+    above = APPLES[0].centre_m + [0.0, 0.0, CycleConfig().approach_height_m]
+    for where, expect in (("settling", None), ("descending", 0.08), ("closing", "kept"), ("free", "kept"), ("off", "kept")):
+        run = Run(ArmCycle("left", L, config=CycleConfig(escape_descent=where != "off"), correction_interval_s=10.0))
+        run.tick()
+        run.tick()  # at the approach point: phase 1, the gripper opening
+        assert run.c.phase == Phase.DESCEND and run.c.target.object_id == 1
+        run.c._corrected_at_s = run.t  # a correction just now: the escape does not wait for the interval
+        gripper, moving = above, False
+        if where in ("descending", "closing"):
+            run.tick()  # the descent is sent
+            gripper, moving = above - [0.0, 0.0, 0.08], True
+        if where == "closing":
+            run.c.moving, run.c._gripper_step, moving = False, "close", False
+        n = len(run.m.calls)
+        occupied = set() if where == "free" else {"A"}
+        view = ArmView(execution=MOVING if moving else DONE, arm_area="A", gripper_m=gripper)
+        run.c.tick(run.t + 0.1, view, APPLES, occupied, set(), run.m)
+        if expect == "kept":
+            assert run.c.target is not None and run.c.flag is Flag.GO and run.c.escapes == 0, where
+            continue
+        assert run.c.flag is Flag.AVOID and run.c.target is None and run.c.phase == Phase.APPROACH and run.c.escapes == 1
+        assert run.m.calls[n:] == ([] if expect is None else [("line", "left", expect)])  # up what it went down
+        # Once up (or at once when it had not gone down), the next apple outside the occupied area.
+        run.c.tick(run.t + 0.2, ArmView(execution=DONE, arm_area="A", gripper_m=above), APPLES, occupied, set(), run.m)
+        if expect is not None:
+            run.c.tick(run.t + 0.3, ArmView(execution=DONE, arm_area="A", gripper_m=above), APPLES, occupied, set(), run.m)
+        assert run.c.target.object_id == 2 and run.m.calls[-1][0] == "to_point", where
+
+
 def test_an_arm_near_its_target_keeps_it_when_its_area_becomes_occupied_if_so_configured():
     above = APPLES[0].centre_m + [0.0, 0.0, CycleConfig().approach_height_m]
     for commit_m, offset_m, kept in ((0.2, 0.15, True), (0.2, 0.25, False), (0.0, 0.05, False)):
@@ -168,8 +198,8 @@ def test_an_arm_near_its_target_keeps_it_when_its_area_becomes_occupied_if_so_co
         run.c.tick(run.t + 1.0, view, APPLES, {"A", "BL"}, set(), run.m)
         if kept:  # no flag acts: the arm goes on to its target (the safety service still slows it)
             assert run.c.flag is Flag.GO and run.c.target.object_id == 1 and len(run.m.calls) == n
-        else:
-            assert run.c.flag is Flag.HOME and run.c.target is None and run.m.calls[-1][0] == "home"
+        else:  # over its target's area, occupied, with no apple free: up and out of it (then home)
+            assert run.c.flag is Flag.AVOID and run.c.target is None and run.m.calls[-1][0] == "line"
 
 
 def test_an_arm_sent_home_goes_all_the_way_before_it_takes_a_target_again():

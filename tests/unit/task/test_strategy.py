@@ -7,7 +7,8 @@ import pytest
 
 from common.layout import PICKING_V1 as L
 from proto import Flag
-from services.task.strategy import Apple, Hand, OccupancyStats, choose_target, corrective_flag, occupied_areas, present
+from services.task.strategy import (Apple, Hand, OccupancyStats, choose_target, corrective_flag, likely_areas, likely_task_areas,
+                                    occupied_areas, predicted_areas, present)
 
 Z = L.table_height_m + 0.1
 GATE = {"distance_m": 0.05, "speed_m_s": 0.2}
@@ -39,6 +40,38 @@ def test_each_strategy_occupies_what_it_knows():
     assert occupied_areas(L, {"left": None, "right": None}, "intent", **GATE) == set()
     with pytest.raises(ValueError, match="strategy"):
         occupied_areas(L, hands, "psychic", **GATE)
+
+
+def test_likely_areas_are_those_the_hand_is_expected_to_spend_min_frames_in():
+    areas = ["A", "B", "C", "D", "E"]
+    # 3 frames: A 0.1 + 0.4 + 0.6 = 1.1 frames, B 0.1 + 0.3 + 0.3 = 0.7, D 1.2 (not collaborative).
+    probs = [0.1, 0.1, 0.0, 0.8, 0.0,
+             0.4, 0.3, 0.0, 0.3, 0.0,
+             0.6, 0.3, 0.0, 0.1, 0.0]  # fmt: skip
+    assert likely_areas(probs, areas, 1.0) == {"A"}
+    assert likely_areas(probs, areas, 0.7) == {"A", "B"}  # exactly the threshold counts
+    assert likely_areas(probs, areas, 1.2) == set()  # D has 1.2 frames, but it is the worker's own
+    assert likely_areas(probs, areas, 0.0) == set()  # off
+    assert likely_areas(probs[:-1], areas, 0.5) == set()  # rows that do not match the areas
+    assert likely_areas([], areas, 0.5) == set()
+    assert likely_areas([float("nan")] + probs[1:], areas, 0.5) == set()
+    # The columns are the message's areas, in its order.
+    assert likely_areas(probs, ["C", "B", "A", "D", "E"], 1.0) == {"C"}
+
+
+def test_under_intent_the_likely_areas_of_present_hands_are_kept_clear_without_fringe():
+    near = hand(-0.1, -0.16)  # near the region, in no area
+    likely = Hand(near.wrist_m, near.velocity_m_s, "non-collaborative", frozenset({"C"}))
+    both = Hand(near.wrist_m, near.velocity_m_s, "A", frozenset({"B"}))
+    assert likely_task_areas(L, {"right": likely}, **GATE) == {"C"}
+    assert occupied_areas(L, {"right": likely}, "intent", **GATE) == set()  # held areas: the squeezed label only
+    assert likely_task_areas(L, {"right": both}, **GATE) == {"BL", "BR"}
+    assert occupied_areas(L, {"right": both}, "intent", **GATE) == {"A"}
+    # A fringe is the squeezed label's alone: A's reaches BL, 12.5 cm from A's centre; B's own does not.
+    assert occupied_areas(L, {"right": both}, "intent", **GATE, margin_m=0.15) == {"A", "BL"}
+    assert predicted_areas(L, {"right": both}, **GATE) == {"A", "BL", "BR"}  # the motions keep clear of both
+    far = Hand(np.array([0.3, -0.30, Z]), np.zeros(3), "non-collaborative", frozenset({"A"}))  # not present
+    assert likely_task_areas(L, {"left": far}, **GATE) == set() and predicted_areas(L, {"left": far}, **GATE) == set()
 
 
 def test_an_occupied_area_has_a_fringe_of_margin_m():
@@ -96,6 +129,9 @@ def test_flags_correct_a_target_in_an_occupied_area():
     assert corrective_flag(L, "left", arm_in_area=None, occupied={"A"}, **common) is Flag.SWITCH
     assert corrective_flag(L, "left", arm_in_area="A", occupied={"A"}, **common) is Flag.AVOID
     assert corrective_flag(L, "left", arm_in_area=None, occupied={"A"}, target=t, target_phase_open=True, alternative=None) is Flag.HOME
+    # Over an occupied area with no apple free: up and out first, home after (not home from there).
+    assert corrective_flag(L, "left", arm_in_area="A", occupied={"A"}, target=t, target_phase_open=True, alternative=None) is Flag.AVOID
+    assert corrective_flag(L, "left", arm_in_area="BL", occupied={"A"}, target=t, target_phase_open=True, alternative=None) is Flag.HOME
     # after the grasp the target cannot change
     assert corrective_flag(L, "left", arm_in_area="A", occupied={"A"}, target=t, target_phase_open=False, alternative=alt) is Flag.GO
 

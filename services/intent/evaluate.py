@@ -286,6 +286,49 @@ def constant_velocity_labels(x_raw: np.ndarray, layout: Any, future: int, cv_fra
     return area_labels(layout, points.reshape(-1, 3)).reshape(len(wrist), future).astype(np.int64)
 
 
+LIKELY_FRAMES = (0.8, 1.0, 1.2, 1.6)
+"""The thresholds of the likely-area rule that ``entry_warnings`` scores (``services.task.strategy.likely_areas``)."""
+
+
+def entry_warnings(probs: np.ndarray, current: np.ndarray, y: np.ndarray, *, step_s: float,
+                   likely_frames: Sequence[float] = LIKELY_FRAMES) -> dict[str, Any]:  # fmt: skip
+    """How early each rule names a collaborative area before the hand enters it, and how often it names
+    one the hand does not enter: what the task's intent strategy gets from the prediction.
+
+    For every window and collaborative area the hand is not in at frame t (``current``, (M,)): an entry
+    when the true labels ``y`` (M, F) have the hand there within the F frames, first at frame k, or
+    none. ``recall_by_lead`` [k - 1]: the share of the entries first at frame k (``lead_s`` k * step_s
+    ahead) that the rule names the area for at frame t; ``false_alarm``: the share of the windows and
+    areas with no entry that it names. Rules: ``squeezed`` (HIP's label of the predicted argmaxes) and
+    ``likely_F`` (the area's probabilities ``probs`` (M, F, 5) over the horizon add up to F frames or more).
+    """
+    probs, current, y = np.asarray(probs, float), np.asarray(current), np.asarray(y)
+    future = y.shape[1]
+    squeezed = squeeze_indices(probs.argmax(axis=-1)) if len(y) else np.zeros(0, np.int64)
+    rules = {"squeezed": lambda x: squeezed == COLLABORATIVE_INDICES.index(x)}
+    for f in likely_frames:
+        rules[f"likely_{f:g}"] = lambda x, f=f: probs[:, :, x].sum(axis=1) >= f
+    hits = {r: np.zeros((future, 2)) for r in rules}
+    false = {r: np.zeros(2) for r in rules}
+    for x in COLLABORATIVE_INDICES:
+        there = y == x
+        outside = current != x
+        first = np.where(there.any(axis=1), there.argmax(axis=1) + 1, 0)
+        never = outside & (first == 0)
+        for name, rule in rules.items():
+            alarm = rule(x)
+            for k in range(1, future + 1):
+                sel = outside & (first == k)
+                hits[name][k - 1] += (alarm[sel].sum(), sel.sum())
+            false[name] += (alarm[never].sum(), never.sum())
+    out: dict[str, Any] = {"lead_s": [round(k * step_s, 6) for k in range(1, future + 1)],
+                           "entries_by_lead": hits["squeezed"][:, 1].astype(int).tolist() if rules else []}
+    for name in rules:
+        out[name] = {"recall_by_lead": [float(a / n) if n else None for a, n in hits[name]],
+                     "false_alarm": float(false[name][0] / false[name][1]) if false[name][1] else None}
+    return out
+
+
 def evaluate_dataset(ds: Any, model: IntentModel, *, cv_frames: int = 2) -> dict[str, Any]:
     """The metrics of the three methods on every window of ``ds``: per hand, both hands pooled, and the
     squeezed accuracy per participant."""
@@ -294,10 +337,12 @@ def evaluate_dataset(ds: Any, model: IntentModel, *, cv_frames: int = 2) -> dict
     layout = layout_by_name(ds.meta.get("layout", "picking-v1"))
     past, future = int(model.meta["past"]), int(model.meta["future"])
     preds: dict[str, dict[str, np.ndarray]] = {}
-    truths, whos = {}, {}
+    truths, whos, all_probs, currents = {}, {}, [], []
     for hand in model.sessions:
         w = hand_windows(ds, hand, None, past, future)
         probs = model.predict_probs(hand, w.x)
+        all_probs.append(probs)
+        currents.append(w.current)
         preds[hand] = {
             "model": probs.argmax(axis=-1).astype(np.int64),
             "current_area": np.repeat(w.current[:, None], future, axis=1),
@@ -330,6 +375,8 @@ def evaluate_dataset(ds: Any, model: IntentModel, *, cv_frames: int = 2) -> dict
     out["non_collaborative_share"] = float(counts[NON_COLLABORATIVE_INDEX] / max(counts.sum(), 1))
     out["targets"] = targets(out)
     out["constant_velocity_frames"] = cv_frames
+    out["entry_warning"] = entry_warnings(np.concatenate(all_probs), np.concatenate(currents), pooled_true,
+                                          step_s=float(model.meta.get("period_s", 0.15)))  # fmt: skip
     return out
 
 
@@ -492,6 +539,20 @@ def write_report(result: dict[str, Any], path: str | Path) -> Path:
         windows = next(r["windows"] for r in rows if r)
         lines.append(f"| {'none' if k == 0 else f't+{k}'} | {windows} | "
                      + " | ".join(_pct(r["squeezed"]) if r else "" for r in rows) + " |")
+    warn = result.get("entry_warning")
+    if warn:
+        rules = [k for k in warn if k not in ("lead_s", "entries_by_lead")]
+        lines += ["", "How early the model names an area before the hand enters it (both hands): of the entries "
+                  "into a collaborative area first seen that far ahead, the share the rule names at frame t; and "
+                  "of the windows and areas with no entry within the horizon, the share it names (false alarm). "
+                  "*likely F*: the area's predicted probabilities over the 7 frames add up to F frames or more "
+                  "(the task's `intent_likely_frames`).", "",
+                  "| rule | " + " | ".join(f"{t:.2f} s" for t in warn["lead_s"]) + " | false alarm |",
+                  "| --- | " + " | ".join("---:" for _ in warn["lead_s"]) + " | ---: |",
+                  "| (entries) | " + " | ".join(str(n) for n in warn["entries_by_lead"]) + " | |"]
+        for r in rules:
+            lines.append(f"| {r.replace('_', ' ')} | " + " | ".join(_pct(v) for v in warn[r]["recall_by_lead"])
+                         + f" | {_pct(warn[r]['false_alarm'])} |")
     lines += ["", f"![accuracy per horizon]({plots['horizon']})", "", "## Per hand (%)", "",
               "| hand | method | t+1 | t+4 | t+7 | all | squeezed |",
               "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]

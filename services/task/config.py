@@ -32,7 +32,9 @@ class Config:
     """Under intent, the arms also keep out of the collaborative areas a present hand is likely to reach:
     those whose predicted probabilities over the horizon add up to this many frames or more
     (``strategy.likely_areas``), while the prediction lasts (no hold, no fringe); 0: only the squeezed
-    label. The squeezed label comes late: on 4 evaluation participants, of the hands that entered an area
+    label. The squeezed label comes late: on 4 evaluation participants (``hrcell intent dataset --split
+    eval --participants 4 --frames-per-participant 2500``, then ``hrcell intent eval --data`` on it: its
+    report's table of how early each rule names an area), of the hands that entered an area
     0.15 / 0.30 / 0.45 / 0.60 s later, 49 / 35 / 18 / 9 % had it as their squeezed label; at 1.2 frames
     74 / 62 / 36 / 23 % had it as a likely area, at 0.8 frames 83 / 72 / 50 / 33 % (an area not entered
     within the horizon: 0.3 %, 1.3 %, 3.2 % of the windows). With the 2 s hold of the squeezed label the

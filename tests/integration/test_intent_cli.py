@@ -48,8 +48,15 @@ def test_eval_quick_on_the_shipped_model(tmp_path: Path) -> None:
     counts = result["true_squeezed_counts"]
     assert sum(counts.values()) == result["windows"]
     assert result["non_collaborative_share"] == pytest.approx(counts["non-collaborative"] / result["windows"])
+    # How early the rules name the area a hand enters: looser rules name more entries, and more false ones.
+    warn = result["entry_warning"]
+    assert warn["lead_s"] == pytest.approx([0.15 * k for k in range(1, 8)]) and sum(warn["entries_by_lead"]) > 0
+    early = [warn[r]["recall_by_lead"][1] for r in ("likely_1.6", "likely_1", "likely_0.8")]
+    false = [warn[r]["false_alarm"] for r in ("likely_1.6", "likely_1", "likely_0.8")]
+    assert early == sorted(early) and false == sorted(false)
+    assert early[-1] > warn["squeezed"]["recall_by_lead"][1]  # 0.3 s ahead, the probabilities tell sooner
     text = report.read_text()
-    assert "| HIP model |" in text and "## Targets" in text
+    assert "| HIP model |" in text and "## Targets" in text and "| likely 1 |" in text
     for line in text.splitlines():
         if line.startswith("!["):
             for name in line.replace(")", "(").split("(")[1::2]:

@@ -33,3 +33,26 @@ def test_metrics_per_horizon_squeezed_and_by_the_onset_of_the_visit():
     }  # fmt: skip
     with pytest.raises(ValueError, match="both be"):
         method_metrics(pred[:, :3], true)
+
+
+def test_entry_warnings_score_how_early_each_rule_names_the_area_a_hand_enters():
+    from services.intent.evaluate import entry_warnings
+
+    A, B, D = 0, 1, 3
+    probs = np.zeros((3, 3, 5))
+    probs[0, :, A], probs[0, :, D] = 0.6, 0.4  # argmax A, A, A: squeezed A; A 1.8 frames
+    probs[1, :, A], probs[1, :, D] = 0.4, 0.6  # argmax D: squeezed non-collaborative; A 1.2 frames
+    probs[2, :, B], probs[2, :, D] = 0.35, 0.65  # B 1.05 frames, never entered
+    current = np.array([D, D, D])
+    y = np.array([[A, A, A], [D, A, A], [D, D, D]])
+    w = entry_warnings(probs, current, y, step_s=0.15, likely_frames=(1.0, 1.6))
+    assert w["lead_s"] == [0.15, 0.3, 0.45] and w["entries_by_lead"] == [1, 1, 0]
+    assert w["squeezed"]["recall_by_lead"] == [1.0, 0.0, None]
+    assert w["likely_1"]["recall_by_lead"] == [1.0, 1.0, None]
+    assert w["likely_1.6"]["recall_by_lead"] == [1.0, 0.0, None]
+    # No entry: A in window 3; B and C in all three: 7 window-areas, of which window 3's B is named at 1.0.
+    assert w["squeezed"]["false_alarm"] == 0.0 and w["likely_1"]["false_alarm"] == pytest.approx(1 / 7)
+    assert w["likely_1.6"]["false_alarm"] == 0.0
+    # A hand already in the area is no entry, whatever follows.
+    w = entry_warnings(probs[:1], np.array([A]), y[:1], step_s=0.15, likely_frames=(1.0,))
+    assert w["entries_by_lead"] == [0, 0, 0] and w["squeezed"]["false_alarm"] == 0.0

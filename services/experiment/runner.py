@@ -52,7 +52,7 @@ EVENTS = "events.jsonl"
 """In a session's run folder: its timeline as the probe saw it on the bus, one JSON object a line, each with
 ``t_s`` (simulated) and ``kind``: ``collision`` (the arm, the links, where, the worker's wrists then),
 ``task`` (an arm's phase, flag or target area changed), ``intent`` (a hand's squeezed label changed),
-``reset``."""
+``reset`` (the twin's start signal, ``reason`` "start", and each press of the button)."""
 WRISTS = ("wrist_left", "wrist_right")
 
 
@@ -193,12 +193,12 @@ class _Probe:
 
     def on_reset(self, key: str, msg) -> None:
         with self.lock:
+            t = self.clock.time_of(msg.header)
+            self._log("reset", t, reason=msg.reason, finished=msg.finished, robot_apples=msg.robot_apples)
             if msg.reason == "start":
                 self.session.start(self.clock.now_s, time.monotonic())
-                self.session.on_start_signal(self.clock.time_of(msg.header), time.monotonic())
+                self.session.on_start_signal(t, time.monotonic())
                 return
-            t = self.clock.time_of(msg.header)
-            self._log("reset", t, finished=msg.finished, robot_apples=msg.robot_apples)
             self.session.on_reset(t, time.monotonic(), finished=msg.finished, robot_apples=msg.robot_apples)
 
 

@@ -61,8 +61,8 @@ def likely_areas(probabilities: Sequence[float], areas: Sequence[str], min_frame
     Earlier than the squeezed label, which names an area only once three of the seven most likely labels
     are in it: on 4 evaluation participants (35,000 windows a hand and area), a hand about to enter an
     area 0.15 / 0.30 / 0.45 s later had the area as its squeezed label in 49 / 35 / 18 % of the windows,
-    and as a likely area at 1.2 frames in 74 / 62 / 36 %; an area it did not enter within the horizon
-    was named in 0.3 % and 1.3 %."""
+    and as a likely area at 1 frame in 78 / 67 / 43 %; an area it did not enter within the horizon was
+    named in 0.3 % and 1.9 % (``hrcell intent eval``'s table of how early each rule names an area)."""
     n = len(areas)
     if min_frames <= 0 or not n or not probabilities or len(probabilities) % n:
         return frozenset()

@@ -27,7 +27,10 @@ def test_bench_pipeline_quick_writes_every_stage(tmp_path):
     assert stages["skeleton"]["n"] > 0 and stages["safety"]["n"] >= stages["skeleton"]["n"] * 0.9
     assert 0.0 < report["frame_to_flag_p50_ms"] <= report["frame_to_flag_p99_ms"]
     assert stages["intent"]["n"] > 0 and stages["perception"]["n"] > 0
-    assert 0.5 < report["real_time_factor"] < 1.5  # the twin's clock over the window's wall time
+    # The twin's clock over the window's wall time: a real-time twin never runs ahead of the wall clock
+    # (1.5: the window's edges), and it advances. How far below 1 it falls is the benchmark's figure,
+    # not asserted: the busy 2-core CI machine once gave 0.496, where 0.8 is usual.
+    assert 0.1 < report["real_time_factor"] < 1.5
     if render_error() is None:
         assert report["camera_hz"] > 0 and stages["camera"]["p50"] > 0
     for stage in ("camera", "perception", "skeleton", "intent", "safety"):

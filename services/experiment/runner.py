@@ -34,7 +34,7 @@ from common.bus import Bus, BusOptions, free_loopback_endpoint
 from common.deploy import Deployment, load_deployment
 from common.stepclock import StepClock
 from common.supervisor import Supervisor
-from proto import Flag, topics
+from proto import Flag, Skeleton, topics
 from services.experiment.kpi import RunResult, Session
 from services.perception.config import DETECTORS, NEEDS
 
@@ -139,7 +139,8 @@ class _Probe:
     events: IO[str] | None = None
     """Where the session's timeline goes (``EVENTS``), one JSON object a line; None: nowhere."""
     _last: dict[str, tuple] = field(default_factory=dict)
-    _wrists: dict[str, list[float]] = field(default_factory=dict)
+    _skeleton: Skeleton | None = None
+    """The newest skeleton (its wrists go in a collision's line)."""
 
     def _log(self, kind: str, t_s: float, **fields) -> None:
         if self.events is not None:
@@ -164,7 +165,11 @@ class _Probe:
             t = self.clock.time_of(msg.header)
             self.session.on_collision(t, msg.human_link, msg.arm)
             self._log("collision", t, arm=msg.arm, human_link=msg.human_link, robot_link=msg.robot_link,
-                      position_m=[round(v, 3) for v in msg.position_m], wrists_m=self._wrists)  # fmt: skip
+                      position_m=[round(v, 3) for v in msg.position_m], wrists_m=self._wrists())  # fmt: skip
+
+    def _wrists(self) -> dict[str, list[float]]:
+        joints = self._skeleton.joints if self._skeleton is not None else []
+        return {j.name: [round(v, 3) for v in j.xyz_m] for j in joints if j.name in WRISTS}
 
     def on_task(self, key: str, msg) -> None:
         with self.lock:
@@ -181,7 +186,7 @@ class _Probe:
 
     def on_skeleton(self, key: str, msg) -> None:
         with self.lock:
-            self._wrists = {j.name: [round(v, 3) for v in j.xyz_m] for j in msg.joints if j.name in WRISTS}
+            self._skeleton = msg  # kept as it is: read only at a collision
 
     def on_safety(self, key: str, msg) -> None:
         with self.lock:

@@ -322,7 +322,7 @@ def entry_warnings(probs: np.ndarray, current: np.ndarray, y: np.ndarray, *, ste
                 hits[name][k - 1] += (alarm[sel].sum(), sel.sum())
             false[name] += (alarm[never].sum(), never.sum())
     out: dict[str, Any] = {"lead_s": [round(k * step_s, 6) for k in range(1, future + 1)],
-                           "entries_by_lead": hits["squeezed"][:, 1].astype(int).tolist() if rules else []}
+                           "entries_by_lead": hits["squeezed"][:, 1].astype(int).tolist()}
     for name in rules:
         out[name] = {"recall_by_lead": [float(a / n) if n else None for a, n in hits[name]],
                      "false_alarm": float(false[name][0] / false[name][1]) if false[name][1] else None}

@@ -152,15 +152,19 @@ def test_a_pick_around_an_obstacle_is_collision_free_when_densely_rechecked(plan
     # Without the search, the straight motion to the pre-grasp runs into the wall: the obstacle mattered.
     move = np.array([pt.position_rad for pt in reply.segments[0].trajectory.points])
     assert scene.first_invalid(np.vstack([move[0], move[-1]]), 0.005, exact=True) is not None
-    # Every motion touches nothing, checked at 2 mrad; the move keeps the margin away from its ends.
+    # Every motion touches nothing, checked at 2 mrad.
     for seg in reply.segments:
         path = np.array([pt.position_rad for pt in seg.trajectory.points])
         dense = densify(path, 0.002)
         assert all(scene.valid(q, exact=True) for q in dense), seg.name
+    # Away from its ends the move keeps the margin, less the 5 mm that a grazing motion may lose between the
+    # planner's checks (as in the clearance test below).
     start, goal = move[0], move[-1]
     far = [q for q in densify(move, 0.005)
            if min(np.linalg.norm(q - start), np.linalg.norm(q - goal)) > p.config.relax_radius_rad]  # fmt: skip
-    assert far and all(scene.valid(q) for q in far)
+    kept = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad, [p.bench, Obstacle.from_shape(wall)],
+                          margin_m=p.config.collision_margin_m - 0.005)  # fmt: skip
+    assert far and all(kept.valid(q) for q in far)
 
 
 def test_a_clearance_from_the_requests_obstacles_keeps_the_motion_that_far_from_them(baxter):
@@ -176,8 +180,12 @@ def test_a_clearance_from_the_requests_obstacles_keeps_the_motion_that_far_from_
                         **_homes(p, arm))  # fmt: skip
     assert reply.success, reply.reason
     move = np.array([pt.position_rad for pt in reply.segments[0].trajectory.points])
+    # The planner checks the move every ``recheck_resolution_rad`` (5 mrad), at other configurations than
+    # this test's; between two of its checks a shortcut that grazes the clearance may come closer by at most
+    # what a link moves in half a step (2.5 mrad, at a lever of up to about 2 m summed over the joints: 5 mm).
+    slack = 0.005
     scene = CollisionScene(p.geometry, arm, p.kin.arm("right").home_rad,
-                           [Obstacle.from_shape(ball, clear)], margin_m=p.config.collision_margin_m)  # fmt: skip
+                           [Obstacle.from_shape(ball, clear - slack)], margin_m=p.config.collision_margin_m)  # fmt: skip
 
     def far_from_ends(move):
         return [q for q in densify(move, 0.005)

@@ -101,9 +101,9 @@ class CycleConfig:
     gripper_settle_s: float = 0.6
     """Time given to the gripper to close or open before the cycle goes on."""
     keep_away_m: float = 0.4
-    """New targets at least this far (horizontally) from the worker's wrists come first; nearer ones, the
-    farther the better (``strategy.choose_target``). The tracking and intent strategies pass the wrists;
-    detection ignores the worker."""
+    """New targets at least this far (horizontally) from the worker's hands come first; nearer ones, the
+    farther the better (``strategy.choose_target``). The tracking and intent strategies pass the wrists
+    and the hands' tips; detection ignores the worker."""
     target_lost_s: float = 0.3
     """A target no longer seen where it lay (the worker took it, or pushed it away) for this long is
     given up before the grasp, s: the arm takes another (SWITCH), or goes home when there is none."""
@@ -116,8 +116,8 @@ class CycleConfig:
     """A target seen farther than this from where it lay when chosen has moved (m): given up likewise."""
     evade_m: float = 0.10
     """AVOID's evasion rises ``approach_height_m`` and moves this far (horizontally) away from the nearest
-    of the worker's wrists, m (HRC-IMC's evasion movement; straight up when no wrist is known, or when
-    the way across is blocked)."""
+    point of the worker's hands (wrists and tips), m (HRC-IMC's evasion movement; straight up when no hand
+    is known, or when the way across is blocked)."""
     max_plan_failures: int = 3
     """A target the planner fails on this many times is given up for this run."""
     watch_worker: bool = True
@@ -297,8 +297,8 @@ class ArmCycle:
     # --- the tick
     def tick(self, now_s: float, view: ArmView, apples: Sequence[Apple], occupied: set[str], taken: set[int],
              motion: Motion, avoid_m: Sequence[np.ndarray] = ()) -> list[Action]:  # fmt: skip
-        """One decision; returns the actions to send now. ``avoid_m``: points (the worker's wrists, m) that
-        new targets keep away from (``CycleConfig.keep_away_m``)."""
+        """One decision; returns the actions to send now. ``avoid_m``: points (the worker's wrists and hand
+        tips, m) that new targets keep away from (``CycleConfig.keep_away_m``)."""
         actions: list[Action] = []
         self.avoid_m = tuple(avoid_m)
         self._now_s = now_s

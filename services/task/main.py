@@ -31,6 +31,7 @@ from services.task.strategy import (Apple, Hand, OccupancyStats, likely_areas, l
 from services.task.worker import BadSkeleton, Bodies, area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
+TIPS = {"left": "hand_tip_left", "right": "hand_tip_right"}
 TIMED_DECISIONS = 36_000
 """The durations of the last this many real-time decisions are kept for the summary at the stop (an hour)."""
 
@@ -153,7 +154,7 @@ class Task(Service[Config]):
 
     # --- what a decision sees
     def hands(self, now: float) -> dict[str, Hand | None]:
-        """The worker's wrists with their velocity (from the two newest skeletons) and intents."""
+        """The worker's wrists with their velocity (from the two newest skeletons), hand tips and intents."""
         out: dict[str, Hand | None] = {"left": None, "right": None}
         if not self._skeletons or now - self._skeletons[-1][0] > self.config.skeleton_max_age_s:
             return out
@@ -170,7 +171,8 @@ class Task(Service[Config]):
                 v = (p - q) / dt
             t, label, likely = self._intent.get(hand, (0.0, UNKNOWN, frozenset()))
             fresh = now - t <= self.config.intent_max_age_s
-            out[hand] = Hand(p, v, label if fresh else UNKNOWN, likely if fresh else frozenset())
+            out[hand] = Hand(p, v, label if fresh else UNKNOWN, likely if fresh else frozenset(),
+                             tip_m=_joint(newest, TIPS[hand]))  # fmt: skip
         return out
 
     def apples(self) -> list[Apple]:
@@ -222,7 +224,7 @@ class Task(Service[Config]):
         if self.config.strategy == "intent":  # while the prediction lasts, no hold
             occupied |= likely_task_areas(self.layout, hands, distance_m=self.config.presence_distance_m,
                                           speed_m_s=self.config.presence_speed_m_s)  # fmt: skip
-        avoid = [] if self.config.strategy == "detection" else [h.wrist_m for h in hands.values() if h is not None]
+        avoid = [] if self.config.strategy == "detection" else [p for h in hands.values() if h is not None for p in h.points(2)]
         self.occupancy.count(self.layout, seen, occupied, apples, self.cycles)
         self._plan_around_worker(now, hands)
         for arm, cycle in self.cycles.items():

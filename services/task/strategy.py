@@ -9,19 +9,21 @@ safety service's, which scale and pause the arm's motion).
 Strategies:
 
 * ``detection``: the worker is ignored; the arm picks the apple of its areas nearest its buffer.
-* ``tracking``: the areas that a present hand is in now are occupied.
+* ``tracking``: the areas that a present hand is in now are occupied (any point of it from the wrist to
+  the tip, when the tracker gives the tip).
 * ``intent``: the areas that a present hand is in now, or is predicted to reach (its squeezed label),
   are occupied; and, while the prediction says so, the areas it is likely to reach (``likely_areas``:
   those whose predicted probabilities over the horizon add up to ``Config.intent_likely_frames`` frames
   or more), without fringe or hold (``likely_task_areas``).
 
 A hand counts as present (the paper's gating, which keeps the robot non-collaborative while the worker
-does something else) when its wrist is within ``presence_distance_m`` of the collaborative region, or
+does something else) when its wrist or tip is within ``presence_distance_m`` of the collaborative region, or
 moves toward it faster than ``presence_speed_m_s``. Area B is split into BL and BR (one per arm); a hand
 in or headed for B occupies both halves.
 
 An occupied area has a fringe, ``margin_m``: the task areas within that distance of the present wrist
-(tracking) or of the predicted area's centre (intent) are occupied too. The areas are 25 cm wide and
+(tracking: of each point of the hand in the collaborative region) or of the predicted area's centre
+(intent) are occupied too. The areas are 25 cm wide and
 the safety monitor stops an arm whose gripper is within the protective distance of a reaching hand
 (about 0.4 m at 1.2 m/s): without the fringe, the arm leaves the area a hand goes to for the one next
 to it, a few cm from the hand, and is stopped there all the same.
@@ -51,6 +53,18 @@ class Hand:
     intent: str = UNKNOWN
     likely: frozenset[str] = frozenset()
     """The intent areas (A, B, C) the hand is likely to reach within the horizon (``likely_areas``)."""
+    tip_m: np.ndarray | None = None
+    """The hand's tip (the tracker's ``hand_tip`` joint), None when it is not tracked. A worker picking an
+    apple at the near edge of an area has the fingers in it and the wrist still outside: of 26 contacts
+    in 64 runs (seeds 4 and 5, tracking and intent), 18 were the hand's, mostly 0.13-0.28 m from the
+    wrist, and in 12 of those the wrist was in D or E, outside the collaborative region."""
+
+    def points(self, n: int = 5) -> np.ndarray:
+        """``n`` points from the wrist to the tip (the wrist alone when the tip is unknown), (k, 3), m."""
+        w = np.asarray(self.wrist_m, float)
+        if self.tip_m is None:
+            return w[None, :]
+        return w + np.linspace(0.0, 1.0, n)[:, None] * (np.asarray(self.tip_m, float) - w)
 
 
 def likely_areas(probabilities: Sequence[float], areas: Sequence[str], min_frames: float) -> frozenset[str]:
@@ -85,8 +99,9 @@ def collaborative_distance(layout: Layout, xy: Sequence[float]) -> float:
 
 
 def present(layout: Layout, hand: Hand, *, distance_m: float, speed_m_s: float) -> bool:
-    """The paper's gating: near the collaborative region, or moving toward it fast enough."""
-    d = collaborative_distance(layout, hand.wrist_m)
+    """The paper's gating: near the collaborative region (the wrist or the hand's tip), or moving toward it
+    fast enough."""
+    d = min(collaborative_distance(layout, p) for p in hand.points())
     if d <= distance_m:
         return True
     # Toward the region: the speed component along the direction to the nearest collaborative point.
@@ -138,10 +153,11 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
         return set()
     out: set[str] = set()
     for hand in _present(layout, hands, distance_m=distance_m, speed_m_s=speed_m_s):
-        now = layout.task_area_of(hand.wrist_m)
-        if layout.intent_name(now) in COLLABORATIVE:
-            out |= {"BL", "BR"} if now in ("BL", "BR") else {now}
-            out |= _within(layout, hand.wrist_m, margin_m)
+        for p in hand.points():  # the wrist, and on to the tip
+            now = layout.task_area_of(p)
+            if layout.intent_name(now) in COLLABORATIVE:
+                out |= {"BL", "BR"} if now in ("BL", "BR") else {now}
+                out |= _within(layout, p, margin_m)
         if strategy == "intent" and hand.intent not in (NON_COLLABORATIVE, UNKNOWN):
             out |= _task_areas_of_intent(hand.intent)
             out |= _within(layout, _intent_centre(layout, hand.intent), margin_m)

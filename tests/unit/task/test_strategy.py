@@ -94,6 +94,25 @@ def test_an_occupied_area_has_a_fringe_of_margin_m():
         occupied_areas(L, near_bl, "tracking", **GATE, margin_m=-0.1)
 
 
+def test_the_hand_counts_from_the_wrist_to_the_tip_when_the_tip_is_tracked():
+    """Picking an apple at the near edge of A, the fingers are in it while the wrist is still in D."""
+    wrist, tip = np.array([0.40, -0.22, Z]), np.array([0.40, -0.05, Z - 0.05])
+    reaching = {"left": Hand(wrist, np.zeros(3), "non-collaborative", tip_m=tip), "right": None}
+    wrist_only = {"left": Hand(wrist, np.zeros(3), "non-collaborative"), "right": None}
+    assert Hand(wrist, np.zeros(3)).points().tolist() == [wrist.tolist()]
+    pts = reaching["left"].points()
+    assert len(pts) == 5 and np.allclose(pts[0], wrist) and np.allclose(pts[-1], tip)
+    assert np.allclose(pts[2], (wrist + tip) / 2)
+    assert present(L, reaching["left"], **GATE) and not present(L, wrist_only["left"], **GATE)
+    for strategy in ("tracking", "intent"):
+        assert occupied_areas(L, reaching, strategy, **GATE) == {"A"}
+        assert occupied_areas(L, wrist_only, strategy, **GATE) == set()
+    assert occupied_areas(L, reaching, "detection", **GATE) == set()
+    # The fringe is measured from the points of the hand inside the region (the tip, 15 cm from BL).
+    assert occupied_areas(L, reaching, "tracking", **GATE, margin_m=0.16) == {"A", "BL"}
+    assert occupied_areas(L, reaching, "tracking", **GATE, margin_m=0.14) == {"A"}
+
+
 def apple(i, x, y):
     return Apple(i, np.array([x, y, L.table_height_m + 0.035]))
 

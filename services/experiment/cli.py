@@ -105,6 +105,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, metavar="DIR", help="the pooled report's folder (report.md, report.json, plots)")
     q.add_argument("--json", default=None, metavar="PATH", help="write the report's JSON here too")
     q.set_defaults(func=cmd_pool)
+    c = verbs.add_parser("collisions", help="what led to each collision of an experiment (its sessions' timelines)",
+                         description="Each collision episode of the experiments' sessions (cells/*/events.jsonl): "
+                                     "where, the worker's and the robot's links, the touching hand's wrist, the arm's "
+                                     "phase, flag and target, and whether the hand's intent named the area before; "
+                                     "then the counts per strategy.")  # fmt: skip
+    c.add_argument("folders", nargs="+", metavar="DIR", help="experiment folders (with cells/)")
+    c.add_argument("--window-s", type=float, default=3.0, help="how far back the intent is read, s (default %(default)s)")
+    c.add_argument("--layout", default="picking-v1", help="the bench layout the areas are named by (default %(default)s)")
+    c.add_argument("--json", default=None, metavar="PATH", help="write the rows and counts here")
+    c.set_defaults(func=cmd_collisions)
     return exp
 
 
@@ -325,6 +335,30 @@ def cmd_pool(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     _write_report(summary, out, args.json)
     print(f"hrcell experiment: the pool of {len(sources)} experiments ({sum(len(r) for _, _, r in sources)} runs) in {out / 'report.md'}")
+    return 0
+
+
+def cmd_collisions(args: argparse.Namespace) -> int:
+    from common.layout import layout
+    from services.experiment import timeline
+
+    folders = [Path(f) for f in args.folders]
+    for folder in folders:
+        if not (folder / "cells").is_dir():
+            print(f"hrcell experiment: {folder} has no cells/ folder (the sessions' run folders)", file=sys.stderr)
+            return 2
+    if not args.window_s >= 0:
+        print(f"hrcell experiment: --window-s must be >= 0, got {args.window_s}", file=sys.stderr)
+        return 2
+    try:
+        bench = layout(args.layout)
+    except KeyError as exc:
+        print(f"hrcell experiment: {exc.args[0]}", file=sys.stderr)
+        return 2
+    found = timeline.read(folders, bench, window_s=args.window_s)
+    print(timeline.table(found))
+    if args.json:
+        Path(args.json).write_text(json.dumps(found.to_json(), indent=1) + "\n")
     return 0
 
 

@@ -37,6 +37,8 @@ from common.supervisor import Supervisor
 from proto import Flag, Skeleton, topics
 from services.experiment.kpi import RunResult, Session
 from services.perception.config import DETECTORS, NEEDS
+from services.task.config import Config as TaskConfig
+from services.task.strategy import likely_areas
 
 log = logging.getLogger("hrcell.experiment")
 
@@ -50,10 +52,14 @@ LOCKSTEP_SERVICES = ("intent", "safety", "arm", "task")
 LEFT_OUT = ("recorder",)
 EVENTS = "events.jsonl"
 """In a session's run folder: its timeline as the probe saw it on the bus, one JSON object a line, each with
-``t_s`` (simulated) and ``kind``: ``collision`` (the arm, the links, where, the worker's wrists then),
-``task`` (an arm's phase, flag or target area changed), ``intent`` (a hand's squeezed label changed),
-``reset`` (the twin's start signal, ``reason`` "start", and each press of the button)."""
+``t_s`` (simulated) and ``kind``: ``collision`` (the arm, the links, where, the worker's wrists and hand
+tips then: ``wrists_m``, ``tips_m``), ``task`` (an arm's phase, flag or target area changed), ``intent``
+(a hand's squeezed label or its likely areas at the task's default threshold changed: ``squeezed``,
+``likely``), ``reset`` (the twin's start signal, ``reason`` "start", and each press of the button).
+``hrcell experiment collisions`` reads them (``services.experiment.timeline``)."""
 WRISTS = ("wrist_left", "wrist_right")
+TIPS = ("hand_tip_left", "hand_tip_right")
+LIKELY_FRAMES = TaskConfig.intent_likely_frames
 
 
 @dataclass(frozen=True)
@@ -165,11 +171,12 @@ class _Probe:
             t = self.clock.time_of(msg.header)
             self.session.on_collision(t, msg.human_link, msg.arm)
             self._log("collision", t, arm=msg.arm, human_link=msg.human_link, robot_link=msg.robot_link,
-                      position_m=[round(v, 3) for v in msg.position_m], wrists_m=self._wrists())  # fmt: skip
+                      position_m=[round(v, 3) for v in msg.position_m], wrists_m=self._joints(WRISTS),
+                      tips_m=self._joints(TIPS))  # fmt: skip
 
-    def _wrists(self) -> dict[str, list[float]]:
+    def _joints(self, names: tuple[str, ...]) -> dict[str, list[float]]:
         joints = self._skeleton.joints if self._skeleton is not None else []
-        return {j.name: [round(v, 3) for v in j.xyz_m] for j in joints if j.name in WRISTS}
+        return {j.name: [round(v, 3) for v in j.xyz_m] for j in joints if j.name in names}
 
     def on_task(self, key: str, msg) -> None:
         with self.lock:
@@ -181,8 +188,9 @@ class _Probe:
 
     def on_intent(self, key: str, msg) -> None:
         with self.lock:
-            if self._changed(f"intent:{msg.hand}", (msg.squeezed,)):
-                self._log("intent", self.clock.time_of(msg.header), hand=msg.hand, squeezed=msg.squeezed)
+            likely = sorted(likely_areas(msg.probabilities, msg.areas, LIKELY_FRAMES))
+            if self._changed(f"intent:{msg.hand}", (msg.squeezed, *likely)):
+                self._log("intent", self.clock.time_of(msg.header), hand=msg.hand, squeezed=msg.squeezed, likely=likely)
 
     def on_skeleton(self, key: str, msg) -> None:
         with self.lock:

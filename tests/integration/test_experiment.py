@@ -1,5 +1,6 @@
 """``hrcell experiment picking`` as a user runs it: the three strategies through the services on the bus
-(``--quick``), the report it writes, resuming from its finished sessions, and refused settings."""
+(``--quick``), the report it writes, resuming from its finished sessions, and refused settings; and
+``hrcell experiment collisions`` on what it left."""
 
 from __future__ import annotations
 
@@ -15,9 +16,13 @@ pytestmark = pytest.mark.timeout(600)
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def experiment(*args: str, timeout_s: float = 500.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "common.cli", "experiment", "picking", *map(str, args)], cwd=ROOT,
+def experiment_cli(verb: str, *args: str, timeout_s: float = 500.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "common.cli", "experiment", verb, *map(str, args)], cwd=ROOT,
                           capture_output=True, text=True, timeout=timeout_s)
+
+
+def experiment(*args: str, timeout_s: float = 500.0) -> subprocess.CompletedProcess:
+    return experiment_cli("picking", *args, timeout_s=timeout_s)
 
 
 def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_and_resumes(tmp_path: Path) -> None:
@@ -52,7 +57,17 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
         assert all(e["t_s"] >= 0 for e in events)
         assert {e["arm"] for e in events if e["kind"] == "task"} == {"left", "right"}
         assert {e["hand"] for e in events if e["kind"] == "intent"} == {"left", "right"}
+        assert all(set(e["likely"]) <= {"A", "B", "C"} for e in events if e["kind"] == "intent")
         assert sum(e["kind"] == "collision" for e in events) >= json.loads(lines[cells.index(c)])["contacts"]
+    # What led to the collisions, from those timelines: every collision the KPIs counted is there.
+    seen = experiment_cli("collisions", folder, "--json", tmp_path / "collisions.json")
+    assert seen.returncode == 0, seen.stderr
+    found = json.loads((tmp_path / "collisions.json").read_text())
+    assert found["sessions"] == 3 and found["without_timeline"] == 0
+    for name in ("detection", "tracking", "intent"):
+        counted = sum(report["strategies"][name]["collisions"])
+        assert found["summary"].get(name, {"collisions": 0})["collisions"] >= counted
+    assert "3 sessions, 0 without a timeline" in seen.stdout
 
     # Run again: every session is done, so nothing runs and the same results come out.
     again = experiment("--quick", "--json", out, "--out", folder, timeout_s=60.0)

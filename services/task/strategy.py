@@ -22,11 +22,12 @@ moves toward it faster than ``presence_speed_m_s``. Area B is split into BL and 
 in or headed for B occupies both halves.
 
 An occupied area has a fringe, ``margin_m``: the task areas within that distance of the present wrist
-(tracking: of each point of the hand in the collaborative region) or of the predicted area's centre
-(intent) are occupied too. The areas are 25 cm wide and
-the safety monitor stops an arm whose gripper is within the protective distance of a reaching hand
-(about 0.4 m at 1.2 m/s): without the fringe, the arm leaves the area a hand goes to for the one next
-to it, a few cm from the hand, and is stopped there all the same.
+(tracking: when the wrist is in the collaborative region) or of the predicted area's centre (intent) are
+occupied too; the hand beyond the wrist occupies the areas it is in, without a fringe (with one, the
+arms of 50 seed-4 runs found a free apple half as often and picked a sixth as many). The areas are
+25 cm wide and the safety monitor stops an arm whose gripper is within the protective distance of a
+reaching hand (about 0.4 m at 1.2 m/s): without the fringe, the arm leaves the area a hand goes to for
+the one next to it, a few cm from the hand, and is stopped there all the same.
 """
 
 from __future__ import annotations
@@ -153,11 +154,12 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
         return set()
     out: set[str] = set()
     for hand in _present(layout, hands, distance_m=distance_m, speed_m_s=speed_m_s):
-        for p in hand.points():  # the wrist, and on to the tip
+        for k, p in enumerate(hand.points()):  # the wrist, and on to the tip
             now = layout.task_area_of(p)
             if layout.intent_name(now) in COLLABORATIVE:
                 out |= {"BL", "BR"} if now in ("BL", "BR") else {now}
-                out |= _within(layout, p, margin_m)
+                if k == 0:  # the fringe around the wrist only
+                    out |= _within(layout, p, margin_m)
         if strategy == "intent" and hand.intent not in (NON_COLLABORATIVE, UNKNOWN):
             out |= _task_areas_of_intent(hand.intent)
             out |= _within(layout, _intent_centre(layout, hand.intent), margin_m)

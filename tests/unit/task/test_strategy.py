@@ -108,9 +108,11 @@ def test_the_hand_counts_from_the_wrist_to_the_tip_when_the_tip_is_tracked():
         assert occupied_areas(L, reaching, strategy, **GATE) == {"A"}
         assert occupied_areas(L, wrist_only, strategy, **GATE) == set()
     assert occupied_areas(L, reaching, "detection", **GATE) == set()
-    # The fringe is measured from the points of the hand inside the region (the tip, 15 cm from BL).
-    assert occupied_areas(L, reaching, "tracking", **GATE, margin_m=0.16) == {"A", "BL"}
-    assert occupied_areas(L, reaching, "tracking", **GATE, margin_m=0.14) == {"A"}
+    # The fringe is measured from the wrist only: the tip 15 cm from BL adds no fringe.
+    assert occupied_areas(L, reaching, "tracking", **GATE, margin_m=0.16) == {"A"}
+    in_a = {"left": Hand(np.array([0.40, -0.05, Z]), np.zeros(3), tip_m=np.array([0.40, 0.10, Z])), "right": None}
+    assert occupied_areas(L, in_a, "tracking", **GATE, margin_m=0.16) == {"A", "BL"}
+    assert occupied_areas(L, in_a, "tracking", **GATE, margin_m=0.14) == {"A"}
 
 
 def apple(i, x, y):

@@ -12,6 +12,21 @@ something: its fingers stopped short of where they were sent); a failed check op
 above the arm's first free buffer place.  4 release: down, open the gripper.  5 raise: up; the pick is
 done.  6 home: at home, waiting for a target.  7 buffer full: home, waiting for the reset button.
 
+The grasp aims at the mean of the target's detections, not at the one it was chosen by: from its
+choice until the fingers close, each new detection of it (each frame once; none farther than
+``target_moved_m`` from the mean, which is a move) is folded into its centre (``_refine_target``), and the
+descent goes from where the gripper is (its measured joints) straight to ``grasp_height_m`` above that
+centre (``_descent``; straight down ``approach_height_m - grasp_height_m`` when the joints are unknown).
+A frame of the oracle detector is off by 4 mm (standard deviation) along each axis, in the test cell by up
+to 15 mm, and Baxter's right gripper, whose half-round tips pinch an apple at two points, drops it in the
+retreat when the gripper's point is more than about 2 mm (one way) to 4.5 mm (the other) beside the
+apple's centre across the fingers, unless the fingertips' contacts resist spinning
+(``RobotSpec.finger_patch_radius_m``). Aimed at one frame, 4 of the 14 right-arm grasps of 11 runs of
+``tests/integration/test_pick.py`` dropped the apple, 4.5 to 8.8 mm off along y (across the fingers,
+give or take the gripper's yaw; the held ones 0.3 to 4.8 mm); aimed at the mean (some 20 frames by the
+end of the approach), 38 grasps of 19 runs were 0.7 mm off along y on average, 2.9 mm at most, and 0.6 mm
+along x, 1.0 mm in height (before: 2.4 and 3.9 mm).
+
 Corrective flags (``strategy.corrective_flag``) act while the target can still change (phases 0-1):
 SWITCH re-targets and plans from where the arm is, AVOID first raises the arm out of the occupied area,
 away from the worker's nearest wrist, then re-targets, HOME interrupts and goes home (all the way, if so
@@ -204,6 +219,12 @@ class ArmCycle:
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
     _target_seen_s: float = 0.0
+    _aim_id: int | None = None
+    _aim_sum: np.ndarray | None = None
+    _aim_n: int = 0
+    _aim_last: np.ndarray | None = None
+    """The detections folded into the target's centre (``_refine_target``): whose, their sum, how many,
+    the last one (a frame seen again by the next tick is not counted twice)."""
     _homing_away: bool = False
     """On the way home after a HOME correction (``CycleConfig.home_before_retarget``)."""
     avoid_m: tuple[np.ndarray, ...] = ()
@@ -290,7 +311,7 @@ class ArmCycle:
             return
         above = target.centre_m + np.array([0.0, 0.0, self.config.approach_height_m])
         if self._send(motion.to_point(self.arm, above), Phase.APPROACH, actions, ("point", above)):
-            self.target = target
+            self.target, self._aim_id = target, None  # its detections are averaged afresh (``_refine_target``)
         else:
             self._failures[target.object_id] = self._failures.get(target.object_id, 0) + 1
 
@@ -303,6 +324,7 @@ class ArmCycle:
         self.avoid_m = tuple(avoid_m)
         self._now_s = now_s
         self._seen = (apples, occupied, taken)
+        self._refine_target(apples)
         if self._target_gone(now_s, apples, view):
             gone = self.target.object_id
             self.flag = Flag.SWITCH
@@ -350,6 +372,36 @@ class ArmCycle:
             self._after_avoid = False
             self._start_pick(apples, occupied, taken, motion, actions)
         return actions
+
+    def _refine_target(self, apples: Sequence[Apple]) -> None:
+        """Until the fingers close on it (phases 0-1), the target's centre is the mean of its detections since
+        it was chosen: this tick's detection of it is folded in, unless it is the last one again (the same
+        frame) or farther than ``target_moved_m`` from the mean (the target moved: ``_target_gone``)."""
+        t = self.target
+        if t is None or self.phase not in (Phase.APPROACH, Phase.DESCEND) or self._gripper_step == "close":
+            return
+        if self._aim_id != t.object_id:
+            first = np.asarray(t.centre_m, float)
+            self._aim_id, self._aim_sum, self._aim_n, self._aim_last = t.object_id, first.copy(), 1, first
+        for a in apples:
+            if a.object_id != t.object_id:
+                continue
+            c = np.asarray(a.centre_m, float)
+            if np.array_equal(c, self._aim_last) or float(np.linalg.norm(c - t.centre_m)) > self.config.target_moved_m:
+                continue
+            self._aim_sum, self._aim_n, self._aim_last = self._aim_sum + c, self._aim_n + 1, c
+            self.target = Apple(t.object_id, self._aim_sum / self._aim_n)
+            return
+
+    def _descent(self, view: ArmView) -> tuple[float, tuple[float, float]]:
+        """The descent's line (up, across; m): from where the gripper is to ``grasp_height_m`` above the
+        target's centre; straight down ``approach_height_m - grasp_height_m`` when the gripper's position
+        (or the target) is unknown."""
+        c = self.config
+        if view.gripper_m is None or self.target is None:
+            return c.grasp_height_m - c.approach_height_m, (0.0, 0.0)
+        d = self.target.centre_m + np.array([0.0, 0.0, c.grasp_height_m]) - np.asarray(view.gripper_m, float)
+        return float(d[2]), (float(d[0]), float(d[1]))
 
     def _target_gone(self, now_s: float, apples: Sequence[Apple], view: ArmView) -> bool:
         """Whether the target, before the fingers close on it, has not been seen where it lay for
@@ -442,7 +494,6 @@ class ArmCycle:
         c = self.config
         self._homing_away = False
         if self.phase == Phase.APPROACH and self.target is not None and not self._after_avoid:
-            self._pending_line = c.grasp_height_m - c.approach_height_m
             self.phase = Phase.DESCEND
             self._gripper(c.open_width_m, "open_for_grasp", now_s, actions)
         elif self.phase == Phase.DESCEND:
@@ -464,7 +515,8 @@ class ArmCycle:
         c = self.config
         step, self._gripper_step = self._gripper_step, ""
         if step == "open_for_grasp":
-            if not self._send_line(motion, view, Phase.DESCEND, actions, self._pending_line):
+            dz, dxy = self._descent(view)
+            if not self._send_line(motion, view, Phase.DESCEND, actions, dz, dxy):
                 self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None))
         elif step == "close":
             self._send_line(motion, view, Phase.RETREAT, actions, c.approach_height_m - c.grasp_height_m)

@@ -193,6 +193,16 @@ class RobotSpec:
     package_dirs: Mapping[str, Path] = field(default_factory=dict)
     """``package://NAME/...`` resolution: NAME -> folder that holds that package's files."""
     finger_friction: float = 1.0
+    finger_patch_radius_m: float = 0.002
+    """Each contact of a finger link is a patch of at least this radius, m, with torsional friction (PhysX's
+    minimum torsional patch radius): without it a contact is a point that nothing stops spinning about its
+    normal. Held off-centre between the Baxter right gripper's half-round tips (upright rods), an apple
+    then rolls down between them as the arm lifts it, about the axis through the two contacts: with the
+    gripper's point 2 / 3 / 4 mm beside its centre across the fingers it came 5.0 / 5.9 / 7.4 mm down the
+    fingers in the 0.12 m retreat, towards their ends, and it was squeezed out at -2.2 mm and +4.8 mm;
+    with the patch 1.2 / 0.4 / 1.3 mm (1.9 / 1.5 / 2.3 mm 3 s later), held from -5 to +9 mm, as far as
+    tried. 2 mm is the Hertz contact radius of an apple (20 mm radius, Young's modulus about 4 MPa)
+    pressed by an 8 mm rod with the 6 N each finger exerts at a 20 N grip."""
     joint_state_hz: float = 100.0
     """Rate at which the real robot reports its joint states, Hz (the simulated hardware matches it)."""
     visual_cell_m: float | None = DEFAULT_CELL_M
@@ -333,6 +343,11 @@ class RobotSpec:
         robot.name = name or self.uid
         robot.set_root_pose(pose if pose is not None else self.base_pose())
         self._configure_drives(robot)
+        fingers = {link for side in ARM_SIDES for link in self._finger_links(urdf, side)}
+        for link in robot.links:
+            if link.name in fingers:
+                for shape in link.get_collision_shapes():
+                    shape.set_min_patch_radius(self.finger_patch_radius_m)
         if gravity_compensation:
             for link in robot.links:
                 link.disable_gravity = True

@@ -430,3 +430,45 @@ def test_an_unwatched_cycle_never_asks():
     c.tick(0.0, ArmView(), APPLES, set(), set(), m)
     c.tick(0.1, ArmView(execution=MOVING, progress_s=0.2), APPLES, set(), set(), m)
     assert [k[0] for k in m.calls] == ["to_point"]
+
+
+def test_the_descent_goes_from_where_the_gripper_is_to_the_mean_of_the_target_s_detections():
+    """A detector's frame is off by millimetres (the oracle's: 4 mm a axis), more than Baxter's right gripper
+    allows across its fingers (core's docstring): the grasp aims at the mean of the frames since the choice,
+    each frame once, none that lies farther than ``target_moved_m`` from that mean."""
+    c, m = ArmCycle("left", L), ScriptedMotion()
+    true = np.array([0.40, 0.05, L.table_height_m + 0.035])
+    off = [(0.004, -0.004, 0.002), (-0.002, 0.002, 0.0), (-0.002, 0.002, 0.0), (0.05, 0.0, 0.0), (0.0, 0.005, -0.003),
+           (-0.002, -0.003, 0.001)]  # fmt: skip
+    frames = [true + d for d in off]  # the third is the second seen again; the fourth lies 5 cm away
+    t = 0.0
+
+    def tick(frame, execution, gripper_m=None):
+        nonlocal t
+        t += 0.1
+        view = ArmView(execution=execution, gripper_width_m=0.08, gripper_m=gripper_m)
+        return c.tick(t, view, [Apple(1, frame)], set(), set(), m)
+
+    tick(frames[0], None)
+    assert c.target.object_id == 1 and np.allclose(m.calls[0][2], frames[0] + [0, 0, 0.12], atol=1e-3)
+    for f in frames[1:]:
+        tick(f, MOVING)
+    np.testing.assert_allclose(c.target.centre_m, true, atol=1e-9)  # the four frames' errors add up to 0
+    end = frames[0] + [0.001, -0.002, 0.12]  # where the approach ended: the first frame, give or take the IK's mm
+    tick(frames[-1], DONE, end)
+    assert c.phase == Phase.DESCEND and len(m.calls) == 1  # the gripper opens first
+    t += CycleConfig().gripper_settle_s
+    tick(frames[-1], DONE, end)
+    assert m.calls[-1] == ("line", "left", -0.122, (-0.005, 0.006))  # from the gripper to the mean
+    np.testing.assert_allclose(c.target.centre_m, true, atol=1e-9)
+
+
+def test_a_target_chosen_again_is_aimed_at_from_its_new_detections_only():
+    c, m = ArmCycle("left", L), ScriptedMotion()
+    first, later = apple(1, 0.40, 0.05), apple(1, 0.30, 0.05)  # the same apple, knocked 10 cm away
+    c.tick(0.1, ArmView(), [first], set(), set(), m)
+    c.tick(0.2, ArmView(execution=MOVING), [first], set(), set(), m)
+    c.target, c.phase, c.moving = None, Phase.HOME, False  # the pick given up (a failed grasp check, say)
+    c.tick(5.0, ArmView(), [later], set(), set(), m)
+    c.tick(5.1, ArmView(execution=MOVING), [apple(1, 0.301, 0.05)], set(), set(), m)
+    np.testing.assert_allclose(c.target.centre_m, [0.3005, 0.05, L.table_height_m + 0.035])

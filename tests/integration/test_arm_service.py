@@ -62,6 +62,8 @@ def running_arm(cell_file, supervise, cell_bus):
     joints = bus.subscribe(bus.key(topics.JOINT_STATE, ARM, service="twin"), proto.JointState, qos=topics.Qos.SENSOR)
     status = bus.subscribe(bus.key(topics.ARM_STATUS, ARM, service="arm"), proto.ArmStatus, qos=topics.Qos.SENSOR)
     assert status.recv(timeout_s=60.0) is not None, "the arm service never reported"
+    # The arm may report before the twin is up (on a loaded machine, seconds before): wait for both.
+    assert joints.recv(timeout_s=60.0) is not None, "the twin never published a joint state"
     permits = Permits(bus)
     yield bus, joints, status, permits
     permits.close()
@@ -82,6 +84,15 @@ def _wait_state(status, states, timeout_s):
         if seen is not None and seen.state in states:
             return seen
     raise AssertionError(f"arm never reached {states}; last status {seen}")
+
+
+def _wait_permit(status, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        seen = status.recv(timeout_s=0.5)
+        if seen is not None and seen.permit:
+            return
+    raise AssertionError("the arm never had a permit")
 
 
 def test_the_arm_follows_a_trajectory_holds_without_permits_and_continues(running_arm):
@@ -128,6 +139,7 @@ def test_the_emergency_stop_holds_the_arm_until_released(running_arm):
     names = list(robot_spec("baxter").arms[ARM].joint_names)
     estop = bus.publisher(topics.ESTOP)
     permits.on.set()
+    _wait_permit(status, 5.0)  # else the arm may hold for want of a permit before the e-stop comes
     q0 = np.array(_latest(joints).position_rad)
     q1 = q0 + 0.3
     bus.publisher(topics.TRAJECTORY, ARM).publish(

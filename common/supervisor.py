@@ -70,6 +70,22 @@ class CellTime:
         return (self._sim_ns - sim0) / 1e9
 
 
+RUN_ATTRIBUTE = "hrcell_run"
+"""The log record attribute that names the supervisor's run a record belongs to."""
+
+
+class _OwnRecords(logging.Filter):
+    """Lets a run's ``supervisor.log`` take the records of its own supervisor, and those of no supervisor
+    (the rest of the process's ``hrcell`` loggers), but not another supervisor's."""
+
+    def __init__(self, run: str):
+        super().__init__()
+        self.run = run
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return getattr(record, RUN_ATTRIBUTE, self.run) == self.run
+
+
 @dataclass
 class _Proc:
     spec: ServiceSpec
@@ -118,6 +134,9 @@ class Supervisor:
         self.procs: list[_Proc] = []
         self._lock = threading.Lock()
         self.failed = False
+        self._log = logging.LoggerAdapter(log, {RUN_ATTRIBUTE: self.run_dir.name})
+        """This supervisor's log: its records name its run, so that its ``supervisor.log`` takes no other
+        supervisor's (several run at once in one process: ``hrcell experiment --jobs``)."""
 
     # --- processes
     def _command(self, spec: ServiceSpec) -> list[str]:
@@ -151,7 +170,7 @@ class Supervisor:
         proc.last_health = proc.started_at
         proc.seen_alive = False
         proc.restart_at = None
-        log.info("started %s (pid %d): %s", proc.spec.name, proc.popen.pid, proc.spec.module)
+        self._log.info("started %s (pid %d): %s", proc.spec.name, proc.popen.pid, proc.spec.module)
 
     def _on_exit(self, proc: _Proc, code: int, now: float) -> None:
         proc.exit_codes.append(code)
@@ -161,20 +180,20 @@ class Supervisor:
         how = f"exit code {code}" if code >= 0 else f"signal {-code}"
         if not wants:
             level = logging.INFO if code == 0 else logging.ERROR
-            log.log(level, "%s ended (%s); restart policy %s: not restarting", proc.spec.name, how, policy.policy)
+            self._log.log(level, "%s ended (%s); restart policy %s: not restarting", proc.spec.name, how, policy.policy)
             if code != 0:
                 self.failed = True
             return
         if proc.restarts >= policy.max_restarts:
             proc.gave_up = True
             self.failed = True
-            log.error(
+            self._log.error(
                 "%s ended (%s); giving up after %d restarts (max_restarts %d); see %s",
                 proc.spec.name, how, proc.restarts, policy.max_restarts, proc.log_path,
             )  # fmt: skip
             return
         proc.restart_at = now + policy.delay_s
-        log.warning(
+        self._log.warning(
             "%s ended (%s); restarting in %.1f s (restart %d of %d)",
             proc.spec.name, how, policy.delay_s, proc.restarts + 1, policy.max_restarts,
         )  # fmt: skip
@@ -187,8 +206,8 @@ class Supervisor:
                     proc.popen = None
                     self._on_exit(proc, code, now)
                 elif proc.seen_alive and now - proc.last_health > self.hang_timeout_s:
-                    log.error("%s sent no health for %.1f s: killing it (%s)", proc.spec.name, now - proc.last_health,
-                              self._stacks_then_kill(proc))  # fmt: skip
+                    self._log.error("%s sent no health for %.1f s: killing it (%s)", proc.spec.name, now - proc.last_health,
+                                    self._stacks_then_kill(proc))  # fmt: skip
             if proc.popen is None and proc.restart_at is not None and now >= proc.restart_at:
                 proc.restarts += 1
                 self._start(proc)
@@ -203,13 +222,13 @@ class Supervisor:
             return
         proc = self._by_name(parsed[1])
         if proc is None:
-            log.info("%s service %s (not started by this supervisor)", "live:" if alive else "gone:", parsed[1])
+            self._log.info("%s service %s (not started by this supervisor)", "live:" if alive else "gone:", parsed[1])
             return
         with self._lock:
             proc.alive = alive
             proc.seen_alive = proc.seen_alive or alive
             proc.last_health = time.monotonic()
-        log.info("%s is %s", parsed[1], "alive" if alive else "no longer alive")
+        self._log.info("%s is %s", parsed[1], "alive" if alive else "no longer alive")
 
     def _on_health(self, key: str, msg: Health) -> None:
         proc = self._by_name(msg.service)
@@ -236,7 +255,7 @@ class Supervisor:
             self.failed = True
         proc.exit_codes.append(code)
         proc.popen = None
-        log.info("stopped %s %s in %.2f s", proc.spec.name, how, time.monotonic() - t0)
+        self._log.info("stopped %s %s in %.2f s", proc.spec.name, how, time.monotonic() - t0)
 
     @staticmethod
     def _stacks_then_kill(proc: _Proc) -> str:
@@ -274,8 +293,9 @@ class Supervisor:
 
     # --- main
     @staticmethod
-    def _ran_for(duration_s: float, cell_time: CellTime, wall_s: float, now: float) -> bool:
-        """Whether the cell has run ``duration_s`` on its clock (said in the log when it has)."""
+    def _ran_for(duration_s: float, cell_time: CellTime, wall_s: float, now: float,
+                 log: logging.Logger | logging.LoggerAdapter = log) -> bool:  # fmt: skip
+        """Whether the cell has run ``duration_s`` on its clock (said in ``log`` when it has)."""
         elapsed_s = cell_time.elapsed_s(now)
         if elapsed_s >= duration_s:
             if cell_time.simulated:
@@ -301,17 +321,18 @@ class Supervisor:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(self.run_dir / "supervisor.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        handler.addFilter(_OwnRecords(self.run_dir.name))
         hrcell_log = logging.getLogger("hrcell")
         previous_level = hrcell_log.level
         if hrcell_log.getEffectiveLevel() > logging.INFO:
             hrcell_log.setLevel(logging.INFO)  # the run folder's log is complete whatever the host set
         hrcell_log.addHandler(handler)
         shutil.copyfile(self.deployment.path, self.run_dir / "deploy.yaml")
-        log.info("run folder %s", self.run_dir)
+        self._log.info("run folder %s", self.run_dir)
         mine = self.deployment.on_machine(self.machine)
         for spec in self.deployment.services:
             if spec.machine != self.machine:
-                log.info("%s runs on machine %s: start it there with --machine %s", spec.name, spec.machine, spec.machine)
+                self._log.info("%s runs on machine %s: start it there with --machine %s", spec.name, spec.machine, spec.machine)
         self.procs = [_Proc(spec, self.run_dir / f"{spec.name}.log") for spec in mine]
         started = time.monotonic()
         with StopSignal(stop) as signals:
@@ -335,22 +356,22 @@ class Supervisor:
                         with self._lock:
                             up = all(p.alive for p in self.procs)
                         if up:
-                            log.info("every service is alive after %.1f s: running for %.1f s", now - started, duration_s)
+                            self._log.info("every service is alive after %.1f s: running for %.1f s", now - started, duration_s)
                         elif now - started >= START_LIMIT_S:
-                            log.warning("not every service is alive after %.0f s: running for %.1f s from now",
-                                        START_LIMIT_S, duration_s)  # fmt: skip
+                            self._log.warning("not every service is alive after %.0f s: running for %.1f s from now",
+                                              START_LIMIT_S, duration_s)  # fmt: skip
                         if up or now - started >= START_LIMIT_S:
                             counting_since = now
                             cell_time.start(now)
-                    if counting_since is not None and self._ran_for(duration_s, cell_time, now - counting_since, now):
+                    if counting_since is not None and self._ran_for(duration_s, cell_time, now - counting_since, now, self._log):
                         break
                     with self._lock:
                         self._watch(now)
                     if self.procs and all(p.popen is None and p.restart_at is None for p in self.procs):
-                        log.info("every service has ended: stopping")
+                        self._log.info("every service has ended: stopping")
                         break
                 if signals.signum is not None:
-                    log.info("signal %d: stopping", signals.signum)
+                    self._log.info("signal %d: stopping", signals.signum)
                 for proc in reversed(self.procs):
                     self._stop(proc)
             finally:
@@ -359,7 +380,7 @@ class Supervisor:
                         proc.popen.kill()
                 bus.close()
                 self._write_summary(started)
-                log.info("done: %s", "ok" if not self.failed else "with failures (see the logs above)")
+                self._log.info("done: %s", "ok" if not self.failed else "with failures (see the logs above)")
                 hrcell_log.removeHandler(handler)
                 hrcell_log.setLevel(previous_level)
                 handler.close()

@@ -178,6 +178,22 @@ def test_supervisor_log_is_complete_whatever_the_host_process_logging(cell_file,
     assert any(m.startswith("stopped ticker") for m in log), log
 
 
+def test_supervisors_running_at_once_in_one_process_each_log_their_own_run(cell_file, supervise, wait_until):
+    # hrcell experiment --jobs 2 runs two Supervisors in threads of one process, on the same "hrcell"
+    # logger: each supervisor.log must hold its own run's lines, not the other's as well.
+    runs = [supervise(cell_file([ticker()])) for _ in range(2)]
+    assert wait_until(lambda: all(r.is_alive("ticker") for r in runs), 30.0, 0.05)
+    logging.getLogger("hrcell.elsewhere").warning("a line of no supervisor's")
+    pids = [r.proc("ticker").popen.pid for r in runs]
+    assert [r.finish() for r in runs] == [0, 0]
+    for r, pid, other in zip(runs, pids, reversed(runs)):
+        log = messages(r.run_dir)
+        assert f"run folder {r.run_dir}" in log and not any(str(other.run_dir) in m for m in log), log
+        assert [m for m in log if m.startswith("started ticker")] == [f"started ticker (pid {pid}): {TICKER}"], log
+        assert sum(m.startswith("stopped ticker") for m in log) == 1, log
+        assert "a line of no supervisor's" in log, log  # nothing the process logs elsewhere is lost
+
+
 # --------------------------------------------------------------------------------------------------
 # (b)-(e) crashes, give-up, policy never, hangs
 

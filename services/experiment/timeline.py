@@ -20,6 +20,7 @@ its first event) is skipped and counted.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import json
 from dataclasses import asdict, dataclass, field
@@ -31,6 +32,7 @@ from common.layout import COLLABORATIVE, Layout
 from proto.task import PHASES
 from services.experiment.kpi import EPISODE_GAP_S, body_part, episode_starts
 from services.experiment.runner import EVENTS
+from services.task.strategy import task_areas_of_intent
 
 SIDES = ("left", "right")
 
@@ -123,27 +125,35 @@ def session_collisions(events: list[dict], layout: Layout, *, session: str = "",
                        participant: int | None = None, window_s: float = 3.0) -> list[Collision]:  # fmt: skip
     """The collision episodes of one session's timeline (its events in time order)."""
     hits = [e for e in events if e["kind"] == "collision"]
+    tasks: dict[str, list[dict]] = collections.defaultdict(list)  # per arm, in time order
+    intents: dict[str, list[dict]] = collections.defaultdict(list)  # per hand
+    for x in events:
+        if x["kind"] == "task":
+            tasks[x["arm"]].append(x)
+        elif x["kind"] == "intent":
+            intents[x["hand"]].append(x)
+    task_times = {arm: [x["t_s"] for x in xs] for arm, xs in tasks.items()}
+    intent_times = {hand: [x["t_s"] for x in xs] for hand, xs in intents.items()}
     out = []
     for i in episode_starts([e["t_s"] for e in hits], EPISODE_GAP_S):
         e = hits[i]
         t = e["t_s"]
-        before = [x for x in events if x["t_s"] <= t and x is not e]
         area = layout.task_area_of(e["position_m"])
         hand = _side(e["human_link"])
         wrist = e.get("wrists_m", {}).get(f"wrist_{hand}") if hand else None
-        tasks = [x for x in before if x["kind"] == "task" and x["arm"] == e["arm"]]
-        last = tasks[-1] if tasks else None
+        arm_tasks = tasks.get(e["arm"], [])
+        k = bisect.bisect_right(task_times.get(e["arm"], []), t)  # the arm's task events up to the contact
+        last = arm_tasks[k - 1] if k else None
         target_for = None
         if last is not None:
-            since = last["t_s"]
-            for x in reversed(tasks):
-                if x["target_area"] != last["target_area"]:
-                    break
-                since = x["t_s"]
-            target_for = round(t - since, 3)
-        recent = [x for x in before if x["kind"] == "intent" and x["hand"] == hand and t - window_s <= x["t_s"]]
+            j = k - 1  # back to the first of the arm's events with this target area
+            while j > 0 and arm_tasks[j - 1]["target_area"] == last["target_area"]:
+                j -= 1
+            target_for = round(t - arm_tasks[j]["t_s"], 3)
+        times = intent_times.get(hand, [])
+        recent = intents.get(hand, [])[bisect.bisect_left(times, t - window_s):bisect.bisect_right(times, t)]
         named = [x["t_s"] for x in recent
-                 if area in _task_areas(x["squeezed"]) or any(area in _task_areas(a) for a in x.get("likely", ()))]  # fmt: skip
+                 if area in task_areas_of_intent(x["squeezed"]) or any(area in task_areas_of_intent(a) for a in x.get("likely", ()))]  # fmt: skip
         out.append(Collision(
             session=session, strategy=strategy, participant=participant, t_s=t, arm=e["arm"],
             human_link=e["human_link"], robot_link=e["robot_link"], area=area, hand=hand,
@@ -155,11 +165,6 @@ def session_collisions(events: list[dict], layout: Layout, *, session: str = "",
             named_ahead_s=round(t - min(named), 3) if named else None,
         ))  # fmt: skip
     return out
-
-
-def _task_areas(label: str) -> set[str]:
-    """The task areas of an intent label (B is BL and BR)."""
-    return {"BL", "BR"} if label == "B" else {label} if label in COLLABORATIVE else set()
 
 
 def read(folders: list[Path], layout: Layout, *, window_s: float = 3.0) -> Timelines:

@@ -181,6 +181,29 @@ class Action:
 
 
 @dataclass
+class _Aim:
+    """The detections of one target folded into its centre (``ArmCycle._refine_target``): their sum and
+    count, and the last one (a frame seen again by the next tick is not counted twice)."""
+
+    object_id: int
+    sum_m: np.ndarray
+    last_m: np.ndarray
+    n: int = 1
+
+    @classmethod
+    def first(cls, apple: Apple) -> _Aim:
+        c = np.asarray(apple.centre_m, float)
+        return cls(apple.object_id, c.copy(), c)
+
+    def add(self, centre_m: np.ndarray) -> None:
+        self.sum_m, self.last_m, self.n = self.sum_m + centre_m, centre_m, self.n + 1
+
+    @property
+    def mean_m(self) -> np.ndarray:
+        return self.sum_m / self.n
+
+
+@dataclass
 class ArmView:
     """What one tick knows of the arm: its execution of the trajectory the cycle sent (``state`` of that
     trajectory once the arm reports it), and its gripper."""
@@ -219,12 +242,8 @@ class ArmCycle:
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
     _target_seen_s: float = 0.0
-    _aim_id: int | None = None
-    _aim_sum: np.ndarray | None = None
-    _aim_n: int = 0
-    _aim_last: np.ndarray | None = None
-    """The detections folded into the target's centre (``_refine_target``): whose, their sum, how many,
-    the last one (a frame seen again by the next tick is not counted twice)."""
+    _aim: _Aim | None = None
+    """The target's detections folded into its centre (``_refine_target``)."""
     _homing_away: bool = False
     """On the way home after a HOME correction (``CycleConfig.home_before_retarget``)."""
     avoid_m: tuple[np.ndarray, ...] = ()
@@ -311,7 +330,7 @@ class ArmCycle:
             return
         above = target.centre_m + np.array([0.0, 0.0, self.config.approach_height_m])
         if self._send(motion.to_point(self.arm, above), Phase.APPROACH, actions, ("point", above)):
-            self.target, self._aim_id = target, None  # its detections are averaged afresh (``_refine_target``)
+            self.target, self._aim = target, None  # its detections are averaged afresh (``_refine_target``)
         else:
             self._failures[target.object_id] = self._failures.get(target.object_id, 0) + 1
 
@@ -380,17 +399,16 @@ class ArmCycle:
         t = self.target
         if t is None or self.phase not in (Phase.APPROACH, Phase.DESCEND) or self._gripper_step == "close":
             return
-        if self._aim_id != t.object_id:
-            first = np.asarray(t.centre_m, float)
-            self._aim_id, self._aim_sum, self._aim_n, self._aim_last = t.object_id, first.copy(), 1, first
+        if self._aim is None or self._aim.object_id != t.object_id:
+            self._aim = _Aim.first(t)
         for a in apples:
             if a.object_id != t.object_id:
                 continue
             c = np.asarray(a.centre_m, float)
-            if np.array_equal(c, self._aim_last) or float(np.linalg.norm(c - t.centre_m)) > self.config.target_moved_m:
+            if np.array_equal(c, self._aim.last_m) or float(np.linalg.norm(c - t.centre_m)) > self.config.target_moved_m:
                 continue
-            self._aim_sum, self._aim_n, self._aim_last = self._aim_sum + c, self._aim_n + 1, c
-            self.target = Apple(t.object_id, self._aim_sum / self._aim_n)
+            self._aim.add(c)
+            self.target = Apple(t.object_id, self._aim.mean_m)
             return
 
     def _descent(self, view: ArmView) -> tuple[float, tuple[float, float]]:

@@ -121,7 +121,8 @@ def _present(layout: Layout, hands: Mapping[str, Hand | None], *, distance_m: fl
     return [h for h in hands.values() if h is not None and present(layout, h, distance_m=distance_m, speed_m_s=speed_m_s)]
 
 
-def _task_areas_of_intent(label: str) -> set[str]:
+def task_areas_of_intent(label: str) -> set[str]:
+    """The task areas (A, BL, BR, C) of an intent label: B is BL and BR; D, E and the rest have none."""
     if label == "B":
         return {"BL", "BR"}
     if label in ("A", "C"):
@@ -136,7 +137,7 @@ def _within(layout: Layout, xy: Sequence[float], margin_m: float) -> set[str]:
 
 def _intent_centre(layout: Layout, label: str) -> tuple[float, float]:
     """The centre of an intent area (A, B or C; B is BL and BR together)."""
-    parts = [layout.area(n) for n in _task_areas_of_intent(label)]
+    parts = [layout.area(n) for n in task_areas_of_intent(label)]
     xs = [x for a in parts for x in a.x_m]
     ys = [y for a in parts for y in a.y_m]
     return ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2)
@@ -161,7 +162,7 @@ def occupied_areas(layout: Layout, hands: Mapping[str, Hand | None], strategy: s
                 if k == 0:  # the fringe around the wrist only
                     out |= _within(layout, p, margin_m)
         if strategy == "intent" and hand.intent not in (NON_COLLABORATIVE, UNKNOWN):
-            out |= _task_areas_of_intent(hand.intent)
+            out |= task_areas_of_intent(hand.intent)
             out |= _within(layout, _intent_centre(layout, hand.intent), margin_m)
     return out
 
@@ -170,7 +171,7 @@ def likely_task_areas(layout: Layout, hands: Mapping[str, Hand | None], *, dista
     """The task areas (A, BL, BR, C) of the areas the present hands are likely to reach (``Hand.likely``),
     without fringes: the intent strategy keeps its arms out of them while the prediction lasts."""
     present_hands = _present(layout, hands, distance_m=distance_m, speed_m_s=speed_m_s)
-    return set().union(*(_task_areas_of_intent(label) for h in present_hands for label in h.likely))
+    return set().union(*(task_areas_of_intent(label) for h in present_hands for label in h.likely))
 
 
 def _predicted(hand: Hand) -> set[str]:
@@ -184,7 +185,7 @@ def predicted_areas(layout: Layout, hands: Mapping[str, Hand | None], *, distanc
     intents and likely areas), without fringes: where the intent strategy's motions keep clear of
     (``services.task.worker``)."""
     present_hands = _present(layout, hands, distance_m=distance_m, speed_m_s=speed_m_s)
-    return set().union(*(_task_areas_of_intent(label) for h in present_hands for label in _predicted(h)))
+    return set().union(*(task_areas_of_intent(label) for h in present_hands for label in _predicted(h)))
 
 
 def area_of(layout: Layout, apple: Apple) -> str:
@@ -237,13 +238,15 @@ def corrective_flag(layout: Layout, arm: str, *, target: Apple | None, target_ph
 class OccupancyStats:
     """Over the decisions: how often each collaborative task area was occupied (by the hands of that
     decision, and with the hold after them, ``occupied_hold_s``), and how often each arm's areas held an
-    apple outside the occupied ones: what the strategy left the robot, for the summary at the stop."""
+    apple, and one outside the occupied ones: what the worker and the strategy left the robot, for the
+    summary at the stop."""
 
     def __init__(self) -> None:
         self.decisions = 0
         self.areas: tuple[str, ...] = ()
         self.seen: collections.Counter[str] = collections.Counter()
         self.held: collections.Counter[str] = collections.Counter()
+        self.some: collections.Counter[str] = collections.Counter()
         self.free: collections.Counter[str] = collections.Counter()
 
     def count(self, layout: Layout, seen: set[str], occupied: set[str], apples: Sequence[Apple],
@@ -253,12 +256,15 @@ class OccupancyStats:
         self.areas = self.areas or tuple(a.name for a in layout.collaborative_areas())
         self.seen.update(seen)
         self.held.update(occupied)
-        free = {area_of(layout, a) for a in apples} - occupied
-        self.free.update({arm: int(bool(free & set(layout.arm_areas[arm]))) for arm in arms})
+        some = {area_of(layout, a) for a in apples}
+        for arm in arms:
+            mine = set(layout.arm_areas[arm])
+            self.some[arm] += bool(some & mine)
+            self.free[arm] += bool((some - occupied) & mine)
 
     def summary(self, hold_s: float) -> str:
         n = max(self.decisions, 1)
         areas = ", ".join(f"{a} {self.seen[a] / n:.2f} / {self.held[a] / n:.2f}" for a in self.areas)
-        free = ", ".join(f"{arm} {k / n:.2f}" for arm, k in self.free.items())
+        free = ", ".join(f"{arm} {self.some[arm] / n:.2f} / {k / n:.2f}" for arm, k in self.free.items())
         return (f"areas occupied, share of {self.decisions} decisions (by the hands then / with the {hold_s:g} s "
-                f"hold after them): {areas}; a free apple in the arm's areas: {free or '-'}")
+                f"hold after them): {areas}; an apple in the arm's areas / one in an area not occupied: {free or '-'}")

@@ -165,7 +165,8 @@ def test_occupancy_stats_count_the_areas_occupied_and_the_arms_free_apples():
     stats.count(L, set(), set(), [], ["left", "right"])
     assert stats.decisions == 3
     assert stats.seen == {"A": 1} and stats.held == {"A": 1, "BL": 2}
-    assert stats.free == {"left": 1, "right": 1}
+    assert stats.some == {"left": 2, "right": 1} and stats.free == {"left": 1, "right": 1}
     assert stats.summary(2.0) == (
         "areas occupied, share of 3 decisions (by the hands then / with the 2 s hold after them): "
-        "A 0.33 / 0.33, BL 0.00 / 0.67, BR 0.00 / 0.00, C 0.00 / 0.00; a free apple in the arm's areas: left 0.33, right 0.33")
+        "A 0.33 / 0.33, BL 0.00 / 0.67, BR 0.00 / 0.00, C 0.00 / 0.00; an apple in the arm's areas / one in an area "
+        "not occupied: left 0.67 / 0.33, right 0.33 / 0.33")

@@ -92,9 +92,11 @@ ensure_venv() {
     pip_quiet uninstall -y opencv-python
     pip_quiet install --force-reinstall --no-deps "$(grep -o 'opencv-python-headless==[^"]*' pyproject.toml)"
   fi
-  # The planner's IK compiles once (numba caches it beside its source), not in the first service start.
-  echo "[hrcell] compiling the planner's IK (once)"
+  # The planner's IK and the capsule distances compile once (numba caches them beside their sources),
+  # not in the first service start.
+  echo "[hrcell] compiling the planner's IK and the capsule distances (once)"
   "$VENV/bin/python" -m services.planner.ik_compiled
+  "$VENV/bin/python" -m common.geometry
   echo "$digest" > "$stamp"
 }
 

@@ -3,13 +3,23 @@
 Consumes segment end points (m, any common frame) and radii; produces surface distances (m, negative
 when the shapes overlap: minus the depth along the line between the segments) and the closest points
 on each surface.
+
+The segment and capsule pairs are computed compiled (numba, ``_segments`` and ``_capsules``: one loop over
+the pairs), not as numpy expressions over arrays: the safety service judges 10 limbs against some 17
+capsules of each arm up to 50 times a second, and there the 40-odd numpy calls on arrays of 170
+elements took 0.6-1.0 ms a judgement, nearly all of it the calls' own overhead; compiled, 0.08 ms
+(``bench/safety.py``'s evaluation figure has the whole judgement). They compile on the first call (a
+few seconds) and numba caches the machine code beside this file, as for the planner's IK (``./run.sh``
+compiles both once).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 _EPS = 1e-12
 
@@ -33,8 +43,56 @@ def _clip01(x: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(x, 0.0), 1.0)
 
 
-def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", x, y)
+@njit(cache=True)
+def _clip(x):  # pragma: no cover - compiled
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)  # NaN stays NaN, as with numpy's minimum and maximum
+
+
+@njit(cache=True)
+def _segment_pair(p0, p1, q0, q1):  # pragma: no cover - compiled
+    """(s, t) of the closest points of [p0, p1] and [q0, q1] (3-vectors): see ``closest_segment_points``."""
+    d1x, d1y, d1z = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    d2x, d2y, d2z = q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2]
+    rx, ry, rz = p0[0] - q0[0], p0[1] - q0[1], p0[2] - q0[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d1x * rx + d1y * ry + d1z * rz
+    f = d2x * rx + d2y * ry + d2z * rz
+    a_ok = a > _EPS
+    e_ok = e > _EPS
+    inv_a = 1.0 / a if a_ok else 0.0
+    inv_e = 1.0 / e if e_ok else 0.0
+    denom = a * e - b * b
+    s = _clip((b * f - c * e) / denom) if denom > _EPS * max(a * e, _EPS) else 0.0
+    t = (b * s + f) * inv_e
+    # t out of range: clip it and take the best s for that end of Q.
+    if t < 0.0:
+        s = _clip(-c * inv_a)
+    elif t > 1.0:
+        s = _clip((b - c) * inv_a)
+    t = _clip(t)
+    # Degenerate segments (a point): against a segment, the point's projection; two points, 0 and 0.
+    # A zero-length first segment has inv_a = 0, so s is already 0 above.
+    if not a_ok:
+        t = _clip(f * inv_e)
+    if not e_ok:
+        s = _clip(-c * inv_a)
+    return s, t
+
+
+@njit(cache=True)
+def _segments(p0, p1, q0, q1, s, t, p, q, dist):  # pragma: no cover - compiled
+    """Each row's pair of segments (rows of (n, 3) arrays) into the (n,) and (n, 3) outputs."""
+    for k in range(p0.shape[0]):
+        sk, tk = _segment_pair(p0[k], p1[k], q0[k], q1[k])
+        s[k], t[k] = sk, tk
+        g = 0.0
+        for i in range(3):
+            p[k, i] = p0[k, i] + sk * (p1[k, i] - p0[k, i])
+            q[k, i] = q0[k, i] + tk * (q1[k, i] - q0[k, i])
+            g += (p[k, i] - q[k, i]) ** 2
+        dist[k] = math.sqrt(g)
 
 
 def closest_segment_points(p0, p1, q0, q1) -> SegmentPairs:
@@ -44,34 +102,15 @@ def closest_segment_points(p0, p1, q0, q1) -> SegmentPairs:
     then t for that s, and when t has to be clipped, s again for that t. A segment of zero length is a
     point; parallel segments take s = 0 before the clipping (every s is as good).
     """
-    p0, p1, q0, q1 = (np.asarray(x, dtype=float) for x in (p0, p1, q0, q1))
-    d1 = p1 - p0
-    d2 = q1 - q0
-    r = p0 - q0
-    a = _dot(d1, d1)
-    e = _dot(d2, d2)
-    b = _dot(d1, d2)
-    c = _dot(d1, r)
-    f = _dot(d2, r)
-    a_ok = a > _EPS
-    e_ok = e > _EPS
-    inv_a = np.where(a_ok, 1.0 / np.where(a_ok, a, 1.0), 0.0)
-    inv_e = np.where(e_ok, 1.0 / np.where(e_ok, e, 1.0), 0.0)
-    denom = a * e - b * b
-    general = denom > _EPS * np.maximum(a * e, _EPS)
-    s = np.where(general, _clip01((b * f - c * e) / np.where(general, denom, 1.0)), 0.0)
-    t = (b * s + f) * inv_e
-    # t out of range: clip it and take the best s for that end of Q.
-    s = np.where(t < 0.0, _clip01(-c * inv_a), np.where(t > 1.0, _clip01((b - c) * inv_a), s))
-    t = _clip01(t)
-    # Degenerate segments (a point): against a segment, the point's projection; two points, 0 and 0.
-    # A zero-length first segment has inv_a = 0, so s is already 0 above.
-    t = np.where(a_ok, t, _clip01(f * inv_e))
-    s = np.where(e_ok, s, _clip01(-c * inv_a))
-    p = p0 + s[..., None] * d1
-    q = q0 + t[..., None] * d2
-    gap = p - q
-    return SegmentPairs(s=s, t=t, p=p, q=q, distance_m=np.sqrt(_dot(gap, gap)))
+    p0, p1, q0, q1 = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (p0, p1, q0, q1)))
+    shape = p0.shape[:-1]
+    rows = [np.ascontiguousarray(x).reshape(-1, 3) for x in (p0, p1, q0, q1)]
+    n = len(rows[0])
+    s, t, dist = np.empty(n), np.empty(n), np.empty(n)
+    p, q = np.empty((n, 3)), np.empty((n, 3))
+    _segments(*rows, s, t, p, q, dist)
+    return SegmentPairs(s=s.reshape(shape), t=t.reshape(shape), p=p.reshape(*shape, 3), q=q.reshape(*shape, 3),
+                        distance_m=dist.reshape(shape))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -92,26 +131,40 @@ class CapsulePairs:
     t: np.ndarray
 
 
+@njit(cache=True)
+def _capsules(a1, b1, r1, a2, b2, r2, dist, first, second, unit, s, t):  # pragma: no cover - compiled
+    """Every capsule (rows of a1, b1, r1) against every other (a2, b2, r2) into the (n1, n2) outputs."""
+    for i in range(a1.shape[0]):
+        for j in range(a2.shape[0]):
+            si, tj = _segment_pair(a1[i], b1[i], a2[j], b2[j])
+            s[i, j], t[i, j] = si, tj
+            g = 0.0
+            for k in range(3):
+                pk = a1[i, k] + si * (b1[i, k] - a1[i, k])
+                qk = a2[j, k] + tj * (b2[j, k] - a2[j, k])
+                first[i, j, k], second[i, j, k] = pk, qk  # the axes' points, moved onto the surfaces below
+                g += (qk - pk) ** 2
+            norm = math.sqrt(g)
+            for k in range(3):
+                # Direction from the first axis to the second; coincident axes get an arbitrary but fixed one.
+                if norm > _EPS:
+                    unit[i, j, k] = (second[i, j, k] - first[i, j, k]) / norm
+                else:
+                    unit[i, j, k] = 1.0 if k == 2 else 0.0
+                first[i, j, k] += unit[i, j, k] * r1[i]
+                second[i, j, k] -= unit[i, j, k] * r2[j]
+            dist[i, j] = norm - r1[i] - r2[j]
+
+
 def capsule_pairs(a1, b1, r1, a2, b2, r2) -> CapsulePairs:
     """Surface distances and closest points of capsules (a1, b1, r1) (n1,) against (a2, b2, r2) (n2,)."""
-    a1, b1, a2, b2 = (np.asarray(x, dtype=float) for x in (a1, b1, a2, b2))
-    r1 = np.asarray(r1, dtype=float)
-    r2 = np.asarray(r2, dtype=float)
-    seg = closest_segment_points(a1[:, None, :], b1[:, None, :], a2[None, :, :], b2[None, :, :])
-    gap = seg.q - seg.p
-    norm = seg.distance_m
-    # Direction from the first axis to the second; coincident axes get an arbitrary but fixed one.
-    unit = np.where(norm[..., None] > _EPS, gap / np.maximum(norm, _EPS)[..., None], np.array([0.0, 0.0, 1.0]))
-    r1b = r1[:, None]
-    r2b = r2[None, :]
-    return CapsulePairs(
-        distance_m=norm - r1b - r2b,
-        first_point_m=seg.p + unit * r1b[..., None],
-        second_point_m=seg.q - unit * r2b[..., None],
-        direction=unit,
-        s=seg.s,
-        t=seg.t,
-    )
+    a1, b1, a2, b2 = (np.ascontiguousarray(x, dtype=float).reshape(-1, 3) for x in (a1, b1, a2, b2))
+    r1, r2 = (np.ascontiguousarray(x, dtype=float).reshape(-1) for x in (r1, r2))
+    n1, n2 = len(a1), len(a2)
+    dist, s, t = np.empty((n1, n2)), np.empty((n1, n2)), np.empty((n1, n2))
+    first, second, unit = np.empty((n1, n2, 3)), np.empty((n1, n2, 3)), np.empty((n1, n2, 3))
+    _capsules(a1, b1, r1, a2, b2, r2, dist, first, second, unit, s, t)
+    return CapsulePairs(distance_m=dist, first_point_m=first, second_point_m=second, direction=unit, s=s, t=t)
 
 
 def point_segment_distance(points, a, b) -> np.ndarray:
@@ -165,3 +218,14 @@ class ConvexHull:
             self._request, result,
         )  # fmt: skip
         return float(dist), np.array(result.getNearestPoint1()), np.array(result.getNearestPoint2())
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the compiled pairs, ahead of the first real query."""
+    p = np.zeros((1, 3))
+    closest_segment_points(p, p + 1.0, p, p + 1.0)
+    capsule_pairs(p, p + 1.0, [0.1], p, p + 1.0, [0.1])
+
+
+if __name__ == "__main__":  # ./run.sh compiles once after installing
+    warm_up()

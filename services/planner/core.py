@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+import common.geometry
 import proto
 from proto import (
     Header,
@@ -96,6 +97,7 @@ class Planner:
                 log.warning("%s arm: the IK iterates in Python (%s)", arm.side, arm.chain_error)
         # Compiled once per machine (~20 s), then loaded from numba's cache (~1 s): not in a query.
         ik_compiled.warm_up(max(arm.dof for arm in self.kin.arms.values()))
+        common.geometry.warm_up()  # the path checks' segment pairs, likewise
         self._rng = np.random.default_rng(config.seed)
         self._latest: dict[str, np.ndarray] = {}
         self._state_lock = threading.Lock()

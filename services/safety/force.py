@@ -19,6 +19,8 @@ danger force together with a hand 0.4 m away.)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from proto.safety import SafetyLevel
@@ -49,12 +51,14 @@ def distinct_contacts(distances_m, points_m, spacing_m: float) -> np.ndarray:
     if spacing_m <= 0:
         keep[:] = True
         return keep
-    for k in np.argsort(d, kind="stable"):
-        if not np.isfinite(d[k]):
+    gaps = np.linalg.norm(pts[:, None] - pts[None], axis=-1).tolist()  # once: the loop is over a few bodies
+    kept: list[int] = []
+    for k in np.argsort(d, kind="stable").tolist():
+        if not math.isfinite(d[k]):
             break
-        kept = pts[keep]
-        if len(kept) == 0 or float(np.min(np.linalg.norm(kept - pts[k], axis=1))) >= spacing_m:
-            keep[k] = True
+        if all(gaps[k][j] >= spacing_m for j in kept):
+            kept.append(k)
+    keep[kept] = True
     return keep
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 import time
 
+from common import geometry
 from common.layout import layout as layout_by_name
 from common.service import Service, run_service
 from proto import Clock, HandIntent, Header, JointState, SafetyState, Skeleton, topics
@@ -49,6 +50,7 @@ class Safety(Service[Config]):
 
         cfg = self.config
         self.robot = RobotGeometry.from_spec(robot_spec(cfg.robot), layout_by_name(cfg.layout))
+        geometry.warm_up()  # compiled, or loaded from numba's cache, before the first verdict, not in it
         required = cfg.required_services
         self.required = list(required) if required is not None else wired_services(self.wiring)
         self.core = self._new_core()

@@ -193,6 +193,8 @@ class RobotSpec:
     package_dirs: Mapping[str, Path] = field(default_factory=dict)
     """``package://NAME/...`` resolution: NAME -> folder that holds that package's files."""
     finger_friction: float = 1.0
+    """Static and dynamic friction of the finger links' physical material (no restitution): what holds a
+    grasped object."""
     finger_patch_radius_m: float = 0.002
     """Each contact of a finger link is a patch of at least this radius, m, with torsional friction (PhysX's
     minimum torsional patch radius): without it a contact is a point that nothing stops spinning about its

@@ -83,9 +83,14 @@ def run_group(add_parser: Callable[[Any], Any], prog: str, argv: list[str] | Non
 
 
 def command_line(module: str = "") -> str:
-    """This process's command line as it was typed: ``hrcell ...``, or ``python -m MODULE ...`` when it
-    runs as ``module`` (dotted name of its ``cli`` module)."""
-    prog = Path(sys.argv[0])
-    as_module = bool(module) and prog.with_suffix("").parts[-len(module.split(".")):] == tuple(module.split("."))
-    head = ["python", "-m", module] if as_module else [prog.name]
+    """This process's command line as it was typed: ``hrcell ...`` (also for ``python -m common.cli ...``,
+    which is what the ``hrcell`` script runs), or ``python -m MODULE ...`` when it runs as ``module``
+    (dotted name of its ``cli`` module)."""
+    parts = Path(sys.argv[0]).with_suffix("").parts
+    if parts[-2:] == ("common", "cli"):
+        head = ["hrcell"]
+    elif module and parts[-len(module.split(".")):] == tuple(module.split(".")):
+        head = ["python", "-m", module]
+    else:
+        head = [Path(sys.argv[0]).name]
     return shlex.join([*head, *sys.argv[1:]])

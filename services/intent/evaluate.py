@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -30,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from common import verbs
 from proto.intent import INTENT_AREAS
 from services.intent.squeeze import COLLABORATIVE_INDICES, NON_COLLABORATIVE_INDEX, SQUEEZED_LABELS, squeeze_indices
 
@@ -250,10 +250,7 @@ class IntentModel:
 
 def command_line() -> str:
     """This process's command line as it was typed (``hrcell ...``, or ``python -m services.intent.cli ...``)."""
-    prog = Path(sys.argv[0])
-    as_module = prog.parts[-3:] == ("services", "intent", "cli.py")
-    head = ["python", "-m", "services.intent.cli"] if as_module else [prog.name]
-    return shlex.join([*head, *sys.argv[1:]])
+    return verbs.command_line("services.intent.cli")
 
 
 def _shown(path: Path) -> str:

@@ -65,15 +65,16 @@ class Bodies:
 
 
 def _xyzw_from_x_axis(direction: np.ndarray) -> tuple[float, float, float, float]:
-    """The rotation that turns the x axis onto the unit vector ``direction``, as xyzw."""
-    x = np.array([1.0, 0.0, 0.0])
-    axis = np.cross(x, direction)
-    s, c = float(np.linalg.norm(axis)), float(np.dot(x, direction))
+    """The rotation that turns the x axis onto the unit vector ``direction``, as xyzw: about x cross
+    ``direction``, (0, -z, y), by the angle between them (in scalars: the watch makes some 40 of these a
+    decision, and numpy's cross product and norm on 3-vectors cost more than the rest of a capsule)."""
+    dx, dy, dz = float(direction[0]), float(direction[1]), float(direction[2])
+    s = math.hypot(dy, dz)
     if s < 1e-9:
-        return (0.0, 0.0, 0.0, 1.0) if c > 0 else (0.0, 0.0, 1.0, 0.0)  # a half turn about z
-    half = math.atan2(s, c) / 2
-    ax = axis / s * math.sin(half)
-    return (float(ax[0]), float(ax[1]), float(ax[2]), math.cos(half))
+        return (0.0, 0.0, 0.0, 1.0) if dx > 0 else (0.0, 0.0, 1.0, 0.0)  # a half turn about z
+    half = math.atan2(s, dx) / 2
+    k = math.sin(half) / s
+    return (0.0, -dz * k, dy * k, math.cos(half))
 
 
 def capsule(name: str, a: np.ndarray, b: np.ndarray, radius_m: float) -> Shape:

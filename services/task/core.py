@@ -37,7 +37,8 @@ service's: the arm service slows and pauses the motion and then resumes the same
 The running motion is watched (``CycleConfig.watch_worker``): every tick, the next stretch of the
 trajectory the arm executes is checked against the worker as it is now (``Motion.blocked_ahead``); when
 the two meet, a motion to a point or home is planned again around the worker from where the arm is (and
-taken if its own next stretch is clear), else the arm holds where it is (``Motion.hold``) and, each time
+taken if its own next stretch is clear), else the arm holds where it is (``Motion.hold``; or, when the
+worker would come into it there, retreats from the worker: ``CycleConfig.retreat_m``) and, each time
 the hold ends, asks again for the rest of its motion (a line: what is left of it); after ``max_hold_s``
 of holding it takes the motion as the planner gives it, around the worker or not.
 """
@@ -94,9 +95,10 @@ class Motion(Protocol):
     def around_only(self, arm: str, goal: Goal) -> Plan:
         """A motion to a point or home that keeps clear of the worker, or none (no fallback without it)."""
 
-    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float) -> str:
+    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float, *, from_now: bool = True) -> str:
         """What the stretch of ``trajectory`` after ``from_s`` (s along its timing) comes too near: the
-        worker's parts it meets, or "" when it keeps clear (or nothing is watched)."""
+        worker's parts it meets, or "" when it keeps clear (or nothing is watched). The stretch starts at
+        the arm's measured joints (``from_now``), else at the trajectory's first point after ``from_s``."""
 
     def hold(self, arm: str) -> Plan:
         """A trajectory that keeps the arm where it is for a moment."""
@@ -162,6 +164,15 @@ class CycleConfig:
     stand still next to the goal)."""
     line_done_m: float = 0.005
     """A held line with less than this of it left is done, m."""
+    retreat_m: float = 0.12
+    """A hold that would itself meet the worker (the limbs the watch sees, where they are and where they
+    are going, reach the arm where it stands) is a retreat instead: a level line of this length away from
+    the worker, first away from where the worker stands, else back toward the robot (+y, the robot's
+    front faces -y), the first whose end keeps clear; then the motion goes on as after a hold (an
+    evasion after AVOID is done). Only with the gripper at least ``approach_height_m`` above the bench
+    (lower, a level line would sweep the apples), m; 0: the arm holds where it is. On seed 6's intent
+    runs, 13 of 16 collisions were the worker's upper arm coming into an arm held at its area's near edge
+    (``hrcell experiment collisions``)."""
     home_before_retarget: bool = False
     """An arm sent HOME because its target's area became occupied goes all the way home before it takes
     another target (no turning back mid-way). Under the intent strategy the predicted areas move every
@@ -261,6 +272,8 @@ class ArmCycle:
     watch_replans: int = 0
     watch_holds: int = 0
     watch_switches: int = 0
+    watch_retreats: int = 0
+    """Holds replaced by a retreat from the worker (``CycleConfig.retreat_m``)."""
     escapes: int = 0
     """Descents given up because the gripper's area became occupied (``CycleConfig.escape_descent``)."""
 
@@ -573,7 +586,7 @@ class ArmCycle:
                 return True
             if self._switch_blocked(motion, actions, plan.reason, what):
                 return True
-        return self._hold(now_s, motion, actions, f"the worker is in the way: {what}")
+        return self._hold(now_s, view, motion, actions, f"the worker is in the way: {what}")
 
     def _switch_blocked(self, motion: Motion, actions: list[Action], refusal: str, what: str) -> bool:
         """On the way to a target the worker is at (no motion around it ends there: the planner's
@@ -594,17 +607,49 @@ class ArmCycle:
         self.reason = f"target {gone} blocked by the worker ({what})"
         return True
 
-    def _hold(self, now_s: float, motion: Motion, actions: list[Action], why: str) -> bool:
-        """Stay where the arm is (the goal kept); False if the arm cannot be held (no joint state)."""
+    def _hold(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action], why: str) -> bool:
+        """Stay where the arm is (the goal kept), or retreat from the worker when staying would meet it
+        (``CycleConfig.retreat_m``); False if the arm cannot be held (no joint state)."""
         plan = motion.hold(self.arm)
         if plan.trajectory is None:
             return False
+        met = motion.blocked_ahead(self.arm, plan.trajectory, 0.0) if self._may_retreat(view) else ""
+        retreat = self._retreat(view, motion) if met else None
         since, goal = self._held_since_s, self._goal
-        self._send(plan, self.phase, actions)
+        if retreat is not None and goal is not None and goal[0] == "line" and self._after_avoid:
+            # The evasion of AVOID (or of a descent) was to leave the worker's way: this retreat does (not
+            # watched, as a hold is not: it goes away from the worker, whom its start is near).
+            self._send(retreat, self.phase, actions)
+            self.watch_retreats += 1
+            self.reason = f"retreating from the worker ({met})"
+            return True
+        self._send(retreat or plan, self.phase, actions)
         self._goal, self._held_since_s = goal, now_s if since is None else since
         self.watch_holds += since is None
-        self.reason = f"holding ({why})"
+        self.watch_retreats += retreat is not None
+        self.reason = f"retreating from the worker ({met})" if retreat is not None else f"holding ({why})"
         return True
+
+    def _may_retreat(self, view: ArmView) -> bool:
+        c = self.config
+        return (c.retreat_m > 0 and view.gripper_m is not None
+                and float(view.gripper_m[2]) >= self.layout.table_height_m + c.approach_height_m)  # fmt: skip
+
+    def _retreat(self, view: ArmView, motion: Motion) -> Plan | None:
+        """A level line ``retreat_m`` away from the worker whose end keeps clear of it, or None."""
+        g = np.asarray(view.gripper_m, float)
+        stand = g[:2] - np.asarray(self.layout.worker_stand_xy_m, float)
+        ways = [stand / n] if (n := float(np.linalg.norm(stand))) > 1e-6 else []
+        for way in [*ways, np.array([0.0, 1.0])]:
+            dxy = way * self.config.retreat_m
+            plan = motion.line(self.arm, 0.0, (float(dxy[0]), float(dxy[1])))
+            t = plan.trajectory
+            if t is None:
+                continue
+            end_s = t.points[-1].time_from_start_s if t.points else 0.0
+            if not motion.blocked_ahead(self.arm, t, max(end_s - 1e-6, 0.0), from_now=False):  # its end, as it will be held
+                return plan
+        return None
 
     def _resume(self, now_s: float, view: ArmView, motion: Motion, actions: list[Action]) -> None:
         """A hold ended: the rest of the motion, kept clear of the worker (while ``max_hold_s`` lasts)."""
@@ -626,7 +671,7 @@ class ArmCycle:
         if plan.trajectory is not None and (not patient or not motion.blocked_ahead(self.arm, plan.trajectory, 0.0)):
             self._send(plan, self.phase, actions, self._goal if patient else None)
             return
-        if patient and self._hold(now_s, motion, actions, plan.reason or "the worker is in the way"):
+        if patient and self._hold(now_s, view, motion, actions, plan.reason or "the worker is in the way"):
             return
         # No way on: the motion is given up as a failed plan is (the gripper opens, the pick starts again).
         self._held_since_s = None

@@ -89,9 +89,10 @@ class Task(Service[Config]):
         if m.watch_checks or m.watch_errors:
             replans = sum(c.watch_replans for c in self.cycles.values())
             holds = sum(c.watch_holds for c in self.cycles.values())
+            retreats = sum(c.watch_retreats for c in self.cycles.values())
             self.log.info("running motions checked against the worker %d times (%d failed to answer): %d met it (the "
-                          "last: %s); %d planned again around it, %d holds", m.watch_checks, m.watch_errors,
-                          m.watch_blocked, m.last_block or "-", replans, holds)  # fmt: skip
+                          "last: %s); %d planned again around it, %d holds, %d retreats from it", m.watch_checks,
+                          m.watch_errors, m.watch_blocked, m.last_block or "-", replans, holds, retreats)  # fmt: skip
         escapes = sum(c.escapes for c in self.cycles.values())
         if escapes:
             self.log.info("descents given up for an occupied area: %d", escapes)

@@ -14,7 +14,7 @@ releases, the evasion of AVOID) never take them: they leave or reach a place nex
 purpose.
 
 Watching (``blocked_ahead``): the next ``watch_horizon_s`` of a running trajectory, from the arm's
-measured joints on, is checked by the planner (its ``check`` query) against the worker's limbs (``around``'s
+measured joints on (or from the trajectory's own points only: a retreat's end), is checked by the planner (its ``check`` query) against the worker's limbs (``around``'s
 ``watch`` shapes: not the predicted areas, which the strategy's flags answer), ``watch_clearance_m`` beyond
 the margin; only when a limb comes within ``watch_reach_m`` of the tool's path there (the arm's links
 reach no farther from it). ``hold`` keeps the arm where its joints were last measured.
@@ -179,7 +179,7 @@ class BusMotion:
         around = self._with_worker(req)
         return Plan(None, "no worker to plan around") if around is None else self._ask(around)
 
-    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float) -> str:
+    def blocked_ahead(self, arm: str, trajectory: Trajectory, from_s: float, *, from_now: bool = True) -> str:
         pts = trajectory.points
         if self.watch_horizon_s <= 0 or not pts or from_s >= pts[-1].time_from_start_s:
             return ""
@@ -190,11 +190,11 @@ class BusMotion:
         with self._lock:
             q_now = self._joints.get(arm)
         ahead = [k for k, p in enumerate(pts) if from_s < p.time_from_start_s <= from_s + self.watch_horizon_s]
-        path = ([q_now.tolist()] if q_now is not None else []) + [list(pts[k].position_rad) for k in ahead]
+        path = ([q_now.tolist()] if q_now is not None and from_now else []) + [list(pts[k].position_rad) for k in ahead]
         if not path:
             return ""
         tool = [trajectory.tool_path_m[k] for k in ahead] if len(trajectory.tool_path_m) == len(pts) else []
-        now = self.gripper_position(arm)
+        now = self.gripper_position(arm) if from_now else None
         if now is not None:
             tool.append(tuple(now))
         if tool and _farther_than(np.asarray(tool, float), self._watched, self.watch_reach_m):

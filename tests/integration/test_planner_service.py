@@ -220,11 +220,19 @@ def test_the_task_watches_a_running_motion_against_the_worker(cell_file, supervi
     end = traj.points[-1].position_rad
     motion.on_joint_state("", proto.JointState(header=Header(), arm="left", names=list(left.joint_names), position_rad=end))
     assert motion.blocked_ahead("left", traj, traj.duration_s - 0.05) == "" and motion.watch_checks == 2
+    # With the arm at the forearm now, the last stretch from there meets it; the stretch alone does not
+    # (``from_now=False``: how a retreat's end is checked).
+    at = traj.points[k].position_rad
+    motion.on_joint_state("", proto.JointState(header=Header(), arm="left", names=list(left.joint_names), position_rad=at))
+    assert "obstacle:forearm_right" in motion.blocked_ahead("left", traj, traj.duration_s - 0.05)
+    assert motion.blocked_ahead("left", traj, traj.duration_s - 0.05, from_now=False) == ""
+    checks = motion.watch_checks
+    motion.on_joint_state("", proto.JointState(header=Header(), arm="left", names=list(left.joint_names), position_rad=end))
 
     # A forearm 2 m away is not asked about at all.
     far = capsule("forearm_right", tool[k] + [2.0, 0.0, 0.0], tool[k] + [2.0, 0.2, 0.0], 0.045)
     motion.around([far], 0.10, 2.0, watch=[far])
-    assert motion.blocked_ahead("left", traj, 0.0) == "" and motion.watch_checks == 2
+    assert motion.blocked_ahead("left", traj, 0.0) == "" and motion.watch_checks == checks
 
     # The hand on the goal: no motion around it, and none without it in its place.
     hand = capsule("hand_right", target, target, 0.05)

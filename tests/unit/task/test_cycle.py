@@ -307,20 +307,20 @@ class WatchingMotion(ScriptedMotion):
             return Plan(None, self.refusal)
         return self._plan("around_only", arm, goal[0])
 
-    def blocked_ahead(self, arm, trajectory, from_s):
+    def blocked_ahead(self, arm, trajectory, from_s, *, from_now=True):
         return "l_wrist / obstacle:hand_right" if trajectory.planner in self.blocked else ""
 
     def hold(self, arm):
         return self._plan("hold", arm)
 
 
-def _watched(config: CycleConfig | None = None, *, full: bool = False):
+def _watched(config: CycleConfig | None = None, *, full: bool = False, motion: WatchingMotion | None = None):
     """An arm on its way to apple 1 (``full``: home, its buffer full), its motion watched; and a way to
     tick it."""
     c = ArmCycle("left", L, config=config or CycleConfig())
     if full:
         c.buffer_count = c.buffer_capacity
-    m = WatchingMotion()
+    m = motion or WatchingMotion()
     c.tick(0.0, ArmView(), APPLES, set(), set(), m)
     if full:
         assert c.phase == Phase.BUFFER_FULL and m.calls[-1][0] == "home"
@@ -421,6 +421,85 @@ def test_a_held_descent_goes_on_with_what_is_left_of_it():
     tick(1.6, gripper=above - [0, 0, 0.117])
     actions = tick(2.0, execution=DONE, gripper=above - [0, 0, 0.117])
     assert [a.gripper[0] for a in actions if a.gripper] == [CycleConfig().closed_width_m]
+
+
+class CorneredMotion(WatchingMotion):
+    """WatchingMotion where the worker is coming into the arm where it stands (a hold meets it, as does
+    the way home), and the ends of the first ``blocked_retreats`` level lines asked meet it too."""
+
+    def __init__(self, blocked_retreats: int = 0):
+        super().__init__()
+        self.blocked, self.around_fails, self.blocked_retreats = {"home", "hold"}, True, blocked_retreats
+        self.ends_checked = 0
+
+    def blocked_ahead(self, arm, trajectory, from_s, *, from_now=True):
+        if trajectory.planner == "line" and not from_now:  # a retreat's end, without the arm's joints now
+            self.ends_checked += 1
+            self.blocked_retreats -= 1
+            return "l_wrist / obstacle:upper_arm_right" if self.blocked_retreats >= 0 else ""
+        assert from_now, "only a retreat's end is checked without where the arm is now"
+        return super().blocked_ahead(arm, trajectory, from_s)
+
+
+HIGH = np.array([0.40, 0.0, L.table_height_m + 0.30])
+"""A gripper at travel height over area A."""
+
+
+def _away(gripper, metres=0.12):
+    way = gripper[:2] - np.asarray(L.worker_stand_xy_m)
+    return tuple(np.round(way / np.linalg.norm(way) * metres, 3))
+
+
+def test_an_arm_that_the_worker_would_come_into_where_it_holds_retreats_away_from_the_worker():
+    c, m, tick = _watched(full=True, motion=CorneredMotion())
+    tick(0.2, gripper=HIGH)
+    assert m.calls[-1] == ("line", "left", 0.0, _away(HIGH)), "level, away from where the worker stands"
+    assert c.watch_retreats == 1 and c.watch_holds == 1 and "retreating from the worker" in c.reason
+    assert c.phase == Phase.BUFFER_FULL and c._goal == ("home", None), "the motion home is kept"
+    tick(0.3, gripper=HIGH)  # retreating: not checked again (its start is next to the worker)
+    assert m.calls[-1][0] == "line" and m.ends_checked == 1
+    # There, the worker no longer comes into the arm: it holds for the way home, then takes it.
+    m.blocked = {"home"}
+    there = HIGH + [*_away(HIGH), 0.0]
+    tick(1.0, execution=DONE, gripper=there)
+    assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and c.watch_retreats == 1
+    m.around_fails = False
+    tick(1.4, execution=DONE, gripper=there)
+    assert m.calls[-1] == ("around_only", "left", "home")
+
+
+def test_a_retreat_goes_back_toward_the_robot_when_away_from_the_worker_meets_it_and_else_the_arm_holds():
+    c, m, tick = _watched(full=True, motion=CorneredMotion(blocked_retreats=1))
+    tick(0.2, gripper=HIGH)
+    assert m.calls[-2:] == [("line", "left", 0.0, _away(HIGH)), ("line", "left", 0.0, (0.0, 0.12))]
+    assert c.watch_retreats == 1
+    c, m, tick = _watched(full=True, motion=CorneredMotion(blocked_retreats=2))
+    sent = tick(0.2, gripper=HIGH)
+    assert [a.trajectory.planner for a in sent] == ["hold"] and c.watch_retreats == 0 and m.ends_checked == 2
+    # Low over the bench a level line would sweep the apples: the arm holds, nothing else is asked.
+    c, m, tick = _watched(full=True, motion=CorneredMotion())
+    tick(0.2, gripper=HIGH - [0, 0, 0.25])
+    assert [k[0] for k in m.calls[-2:]] == ["around_only", "hold"] and m.ends_checked == 0
+    # Off (retreat_m 0): it holds.
+    c, m, tick = _watched(CycleConfig(retreat_m=0.0), full=True, motion=CorneredMotion())
+    tick(0.2, gripper=HIGH)
+    assert m.calls[-1][0] == "hold" and m.ends_checked == 0
+
+
+def test_an_evasion_that_the_worker_corners_ends_in_a_retreat_and_the_arm_takes_another_target():
+    c, m, _ = _watched(motion=CorneredMotion())
+    m.blocked, m.around_fails = set(), False
+    view = ArmView(execution=MOVING, progress_s=0.2, arm_area="A", gripper_m=HIGH - [0, 0, 0.2])
+    c.tick(0.2, view, APPLES, {"A"}, set(), m)  # its target's area occupied, the arm over it: AVOID
+    assert c.flag is Flag.AVOID and m.calls[-1] == ("line", "left", 0.12) and c._goal[0] == "line"
+    m.blocked = {"line", "hold"}  # the evasion meets the worker, and so would a hold
+    c.tick(0.3, ArmView(execution=MOVING, progress_s=0.2, arm_area="A", gripper_m=HIGH), APPLES, {"A"}, set(), m)
+    assert m.calls[-1] == ("line", "left", 0.0, _away(HIGH)) and c.watch_retreats == 1
+    assert c._goal is None, "the evasion is done: the retreat is not watched and not resumed"
+    m.blocked = set()
+    c.tick(0.9, ArmView(execution=DONE, gripper_m=HIGH + [*_away(HIGH), 0.0]), APPLES, {"A"}, set(), m)
+    c.tick(1.0, ArmView(execution=None, gripper_m=HIGH + [*_away(HIGH), 0.0]), APPLES, {"A"}, set(), m)
+    assert c.target is not None and c.target.object_id == 2 and m.calls[-1][0] == "to_point"
 
 
 def test_an_unwatched_cycle_never_asks():

@@ -69,6 +69,23 @@ class CellTime:
             self._since = (wall0, sim0 := self._sim_ns)
         return (self._sim_ns - sim0) / 1e9
 
+    def ran_for(self, duration_s: float, wall_s: float, now: float, log: logging.Logger | logging.LoggerAdapter) -> bool:
+        """Whether the cell has run ``duration_s`` on its clock (``wall_s`` on the wall clock), said in
+        ``log`` when it has; on a simulated clock, also once ``SLOW_CLOCK_LIMIT`` times that has passed."""
+        elapsed_s = self.elapsed_s(now)
+        if elapsed_s >= duration_s:
+            if self.simulated:
+                log.info("ran for %.1f s of simulated time in %.1f s (real-time factor %.2f): stopping",
+                         elapsed_s, wall_s, elapsed_s / max(wall_s, 1e-9))  # fmt: skip
+            else:
+                log.info("ran for %.1f s: stopping", wall_s)
+            return True
+        if self.simulated and wall_s >= SLOW_CLOCK_LIMIT * duration_s:
+            log.warning("the cell's clock ran %.1f s of the %.1f s asked for in %.1f s: stopping",
+                        elapsed_s, duration_s, wall_s)  # fmt: skip
+            return True
+        return False
+
 
 RUN_ATTRIBUTE = "hrcell_run"
 """The log record attribute that names the supervisor's run a record belongs to."""
@@ -292,23 +309,6 @@ class Supervisor:
         (self.run_dir / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     # --- main
-    @staticmethod
-    def _ran_for(duration_s: float, cell_time: CellTime, wall_s: float, now: float,
-                 log: logging.Logger | logging.LoggerAdapter = log) -> bool:  # fmt: skip
-        """Whether the cell has run ``duration_s`` on its clock (said in ``log`` when it has)."""
-        elapsed_s = cell_time.elapsed_s(now)
-        if elapsed_s >= duration_s:
-            if cell_time.simulated:
-                log.info("ran for %.1f s of simulated time in %.1f s (real-time factor %.2f): stopping",
-                         elapsed_s, wall_s, elapsed_s / max(wall_s, 1e-9))  # fmt: skip
-            else:
-                log.info("ran for %.1f s: stopping", wall_s)
-            return True
-        if cell_time.simulated and wall_s >= SLOW_CLOCK_LIMIT * duration_s:
-            log.warning("the cell's clock ran %.1f s of the %.1f s asked for in %.1f s: stopping",
-                        elapsed_s, duration_s, wall_s)  # fmt: skip
-            return True
-        return False
 
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> int:
         """Run until ``duration_s`` passes, ``stop`` is set, or SIGINT/SIGTERM; return the exit code.
@@ -363,7 +363,7 @@ class Supervisor:
                         if up or now - started >= START_LIMIT_S:
                             counting_since = now
                             cell_time.start(now)
-                    if counting_since is not None and self._ran_for(duration_s, cell_time, now - counting_since, now, self._log):
+                    if counting_since is not None and cell_time.ran_for(duration_s, now - counting_since, now, self._log):
                         break
                     with self._lock:
                         self._watch(now)

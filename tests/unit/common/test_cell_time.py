@@ -6,7 +6,9 @@ from __future__ import annotations
 import logging
 
 import proto
-from common.supervisor import SLOW_CLOCK_LIMIT, CellTime, Supervisor
+from common.supervisor import SLOW_CLOCK_LIMIT, CellTime
+
+LOG = logging.getLogger("hrcell.supervisor")
 
 
 def tick(sim_s: float) -> proto.Clock:
@@ -44,15 +46,15 @@ def test_a_run_ends_on_the_simulated_clock_or_at_the_slow_clock_limit(caplog):
     t.start(0.0)
     t.on_clock("k", tick(59.0))
     with caplog.at_level(logging.INFO, logger="hrcell.supervisor"):
-        assert not Supervisor._ran_for(60.0, t, wall_s=90.0, now=90.0)
+        assert not t.ran_for(60.0, wall_s=90.0, now=90.0, log=LOG)
         t.on_clock("k", tick(60.0))
-        assert Supervisor._ran_for(60.0, t, wall_s=95.0, now=95.0)
+        assert t.ran_for(60.0, wall_s=95.0, now=95.0, log=LOG)
     assert "60.0 s of simulated time in 95.0 s (real-time factor 0.63)" in caplog.text
     stuck = CellTime()
     stuck.on_clock("k", tick(3.0))
     stuck.start(0.0)
     wall = SLOW_CLOCK_LIMIT * 60.0
     with caplog.at_level(logging.WARNING, logger="hrcell.supervisor"):
-        assert not Supervisor._ran_for(60.0, stuck, wall_s=wall - 1, now=wall - 1)
-        assert Supervisor._ran_for(60.0, stuck, wall_s=wall, now=wall)
+        assert not stuck.ran_for(60.0, wall_s=wall - 1, now=wall - 1, log=LOG)
+        assert stuck.ran_for(60.0, wall_s=wall, now=wall, log=LOG)
     assert "ran 0.0 s of the 60.0 s asked for" in caplog.text

@@ -24,7 +24,7 @@ from proto.display import readable
 log = logging.getLogger("hrcell")
 
 DEFAULT_DEPLOY = "deploy/cell.sim.yaml"
-BENCHMARKS = ("bus", "twin", "intent", "safety", "planner", "pipeline", "recorder")
+BENCHMARKS = ("bus", "twin", "intent", "safety", "planner", "pipeline", "recorder", "lockstep")
 
 
 def _positive(value: str) -> float:

@@ -218,7 +218,8 @@ class Config:
     arms: list[str] = field(default_factory=lambda: ["left", "right"])
     """The arms to judge; each gets an ``ArmSafety`` in every ``SafetyState``."""
     rate_hz: float = 50.0
-    """A ``SafetyState`` goes out at every skeleton frame and at least this often."""
+    """A ``SafetyState`` goes out at every skeleton frame and at least this often (on the wall clock; in
+    lockstep at every skeleton frame and clock tick, and only then)."""
     valid_for_s: float = 0.1
     """How long each ``SafetyState`` permits motion after its capture (5 periods at 50 Hz)."""
     skeleton_deadline_s: float = 0.2

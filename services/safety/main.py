@@ -166,7 +166,10 @@ class Safety(Service[Config]):
             with self._lock:
                 wait = self._last_publish + period - time.monotonic()
                 if wait <= 0:
-                    self._publish()
+                    # In lockstep simulated time stands still between ticks, and each tick and skeleton
+                    # brings its verdict: one more now would judge the same moment again.
+                    if not self._lockstep:
+                        self._publish()
                     wait = period
             self.stop.wait(wait)
 

@@ -175,4 +175,8 @@ def test_in_lockstep_each_tick_is_answered_and_deadlines_run_in_simulated_time(
         verdict = tick(k, with_skeleton=False)
     assert set(flags(verdict).values()) == {Flag.STOP}
     assert all("skeleton stale (0.250 s old" in a.reason for a in verdict.arms)
+    # Between ticks simulated time stands still: no verdict is judged again on the wall clock's rate.
+    n = len(states)
+    time.sleep(0.3)
+    assert len(states) == n, f"{len(states) - n} verdicts in 0.3 s with the clock stopped"
     assert proc.poll() is None

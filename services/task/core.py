@@ -616,16 +616,12 @@ class ArmCycle:
         met = motion.blocked_ahead(self.arm, plan.trajectory, 0.0) if self._may_retreat(view) else ""
         retreat = self._retreat(view, motion) if met else None
         since, goal = self._held_since_s, self._goal
-        if retreat is not None and goal is not None and goal[0] == "line" and self._after_avoid:
-            # The evasion of AVOID (or of a descent) was to leave the worker's way: this retreat does (not
-            # watched, as a hold is not: it goes away from the worker, whom its start is near).
-            self._send(retreat, self.phase, actions)
-            self.watch_retreats += 1
-            self.reason = f"retreating from the worker ({met})"
-            return True
         self._send(retreat or plan, self.phase, actions)
-        self._goal, self._held_since_s = goal, now_s if since is None else since
-        self.watch_holds += since is None
+        # The evasion of AVOID (or of a descent) was to leave the worker's way: a retreat does that, so it
+        # ends the evasion (not watched, as a hold is not: it goes away from the worker, whom its start is near).
+        if not (retreat is not None and goal is not None and goal[0] == "line" and self._after_avoid):
+            self._goal, self._held_since_s = goal, now_s if since is None else since
+            self.watch_holds += since is None
         self.watch_retreats += retreat is not None
         self.reason = f"retreating from the worker ({met})" if retreat is not None else f"holding ({why})"
         return True

@@ -27,7 +27,11 @@ services:
       scene: picking-v1
       robot: baxter
       seed: 0
-      participant_seed: 1
+      # Evaluation participant 3 (never trained on): in real time Baxter's first apple came 30-35 s after
+      # the start in four runs of 75 s, 4-5 apples a run. Participant 1, the default before, kept its hands
+      # over the bench's middle (BL and BR occupied at 91 % of decisions): the robot's first apple came after
+      # 35-130 s in 5 of 11 runs, and none in the other 6 (60-120 s each).
+      participant_seed: 3
       worker_waits_for: [safety, planner, arm, task]   # the start signal: the worker begins with the robot
       # 2.8 m up, not the default 2.45: from there Baxter's head (its display, 1.9 m up between the
       # camera and the bench) hid the worker's hands in ~30 % of frames and the robot stopped for them

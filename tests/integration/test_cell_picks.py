@@ -3,10 +3,11 @@ an apple into one of its buffers (at most ``MAX_S`` of the twin's simulated cloc
 Ctrl-C; the recording shows that apple, and the worker picking too.
 
 How long that takes depends on the worker: under the intent strategy the arms keep off the areas its
-hands are in or headed for (most approaches are called home within 3 s), and the worker, as fast as a
-person, clears a run of 10 apples in about 25 s. In ten runs of the default cell (2026-12-18, real time
-and lockstep alike) the robot's first apple came after 35, 40, 87, 105 and 130 s, and five runs of
-60-120 s had none; so the test waits for it rather than for a fixed time."""
+hands are in or headed for, and the worker, as fast as a person, clears a run of 10 apples in about 25 s.
+With the default deploy file's worker (participant 3), in four real-time runs (2026-12-24), the robot's
+first apple came 30-35 s after the start (wall clock), and 4-5 came in 75 s of simulated time; with
+participant 1 (the default before) it came after 35-130 s in 5 of 11 runs and not at all in the other 6.
+The test waits for it rather than for a fixed time."""
 
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ from tests.fixtures.runs import killed_services_logs
 
 REPO = Path(__file__).resolve().parents[2]
 MAX_S = 600.0
-"""The cell's longest run, s of simulated time (then the test fails: no pick); at one pick in 90-130 s,
-the chance of none in this long is 0.1-1 %."""
+"""The cell's longest run, s of simulated time (then the test fails: no pick): many times the 30-35 s
+that the first pick took."""
 SETTLE_S = 1.5
 """After the pick, the cell runs this much longer before it is stopped (wall clock, s)."""
 

@@ -42,7 +42,7 @@ def test_the_default_cell_runs_and_records_the_scene_worker_cameras_and_robot(ro
         overrides = {service: [setting]}
     assert summary.get("overrides", {}) == overrides
     twin_log = (run / "twin.log").read_text()
-    assert f"robot {robot}, participant {2 if 'twin' in overrides else 1}," in twin_log
+    assert f"robot {robot}, participant {2 if 'twin' in overrides else 3}," in twin_log
     for name in ("twin.log", "recorder.log", "supervisor.log", "recording.rrd"):
         assert (run / name).exists(), name
     paths = {str(c.entity_path) for c in RrdReader(run / "recording.rrd").store().schema().component_columns()}

@@ -48,17 +48,28 @@ DEFAULT_RADIUS_M = 0.03
 """The flesh radius assumed around a joint that no capsule holds."""
 
 
-def _blocked(physx, eye: np.ndarray, target: np.ndarray, own: set[str], worker_prefix: str, margin_m: float) -> bool:
-    d = target - eye
-    dist = math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
-    if dist <= margin_m:
-        return False
-    hit = physx.raycast(eye.astype(np.float32), (d / dist).astype(np.float32), dist - margin_m)
-    if hit is None:
-        return False
-    name = hit.component.entity.name if hit.component is not None else ""
-    # The ray entering the flesh around the joint means the tracker sees that part of the body.
-    return not (name.startswith(worker_prefix) and name[len(worker_prefix):] in own)
+def _rays_blocked(physx, eye: np.ndarray, targets: np.ndarray, owns: Sequence[set[str]], worker_prefix: str,
+                  margin_m: float, *, stop_at_seen: bool = False) -> list[bool]:
+    """Per target ((K, 3), m, world), whether the ray from the eye to it first hits something other than
+    that target's flesh (``owns``, its worker links) more than ``margin_m`` short of it; with
+    ``stop_at_seen`` the list ends at the first target seen."""
+    d = np.asarray(targets, np.float64).reshape(-1, 3) - eye
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    dirs = (d / np.maximum(dist, 1e-12)[:, None]).astype(np.float32)
+    eye32 = eye.astype(np.float32)
+    out = []
+    for k in range(len(d)):
+        blocked = False
+        if dist[k] > margin_m:
+            hit = physx.raycast(eye32, dirs[k], float(dist[k]) - margin_m)
+            if hit is not None:
+                name = hit.component.entity.name if hit.component is not None else ""
+                # The ray entering the flesh around the joint means the tracker sees that part of the body.
+                blocked = not (name.startswith(worker_prefix) and name[len(worker_prefix):] in owns[k])
+        out.append(blocked)
+        if stop_at_seen and not blocked:
+            break
+    return out
 
 
 def occluded_joints(
@@ -81,17 +92,19 @@ def occluded_joints(
     own = holders(pts, capsules, margin_m)
     radius = {c.link: c.radius_m for c in capsules}
     mask = np.zeros(len(pts), bool)
-    for j, p in enumerate(pts):
-        if not _blocked(physx, eye, p, own[j], worker_prefix, margin_m):
+    for j, blocked in enumerate(_rays_blocked(physx, eye, pts, own, worker_prefix, margin_m)):
+        if not blocked:
             continue
+        p = pts[j]
         view = p - eye
         n = math.sqrt(view[0] * view[0] + view[1] * view[1] + view[2] * view[2])
         if n <= margin_m:
             continue
         across, up = _across(view / n)
         r = OFFSET_FRACTION * max((radius[link] for link in own[j]), default=DEFAULT_RADIUS_M)
-        # all() stops at the first ray that reaches the flesh: the joint is seen.
-        mask[j] = all(_blocked(physx, eye, p + r * o, own[j], worker_prefix, margin_m) for o in (across, -across, up, -up))
+        around = p + r * np.array((across, -across, up, -up))
+        # The rays stop at the first that reaches the flesh: the joint is seen.
+        mask[j] = all(_rays_blocked(physx, eye, around, [own[j]] * 4, worker_prefix, margin_m, stop_at_seen=True))
     return mask
 
 

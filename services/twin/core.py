@@ -107,6 +107,7 @@ class TwinCore:
         self.arms = {side: ArmHardware(self.cell.articulation, self.cell.robot, side) for side in self.cell.robot.arms}
         self._link_sides = self.cell.robot.link_sides(self.cell.articulation)
         self.robot_links = {link.entity.name for link in self.cell.articulation.links}
+        self._robot_segments = scene_view.RobotSegments(self.cell.articulation)
         joint_state_hz = config.joint_state_hz or self.cell.robot.joint_state_hz
         self._rates = {
             "joint_state": _Every(joint_state_hz),
@@ -470,7 +471,7 @@ class TwinCore:
             out.append(Out(topics.SCENE, scene_view.static_shapes(self.cell, self._header()), "static"))
         if self._rates["scene"].due(now):
             capsules = self.worker_state.capsules if self.worker_state is not None else None
-            out.append(Out(topics.SCENE, scene_view.moving_shapes(self.cell, capsules, self._header()), "moving"))
+            out.append(Out(topics.SCENE, scene_view.moving_shapes(self.cell, capsules, self._header(), self._robot_segments), "moving"))
         if self._rates["clock"].due(now):
             out.append(Out(topics.CLOCK, proto.Clock(header=self._header(), sim_time_ns=now, step=self.step_count, mode=self.config.mode)))
         return out

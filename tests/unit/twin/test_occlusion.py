@@ -87,10 +87,11 @@ def test_the_skeleton_stream_reports_hidden_joints_as_inferred():
 
 
 def _blocked_centre(scene, eye, joint, capsules) -> bool:
-    from twin.occlusion import _blocked, holders
+    from twin.occlusion import _rays_blocked, holders
 
-    own = holders(np.asarray(joint, float).reshape(1, 3), capsules)[0]
-    return _blocked(scene.physx_system, np.asarray(eye, float), np.asarray(joint, float), own, "worker/", 0.02)
+    own = holders(np.asarray(joint, float).reshape(1, 3), capsules)
+    [blocked] = _rays_blocked(scene.physx_system, np.asarray(eye, float), np.asarray(joint, float), own, "worker/", 0.02)
+    return blocked
 
 
 def state_index(name: str) -> int:

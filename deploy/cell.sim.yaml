@@ -28,7 +28,7 @@ services:
       robot: baxter
       seed: 0
       # Evaluation participant 3 (never trained on): in real time Baxter's first apple came 30-35 s after
-      # the start in four runs of 75 s, 4-5 apples a run. Participant 1, the default before, kept its hands
+      # the start in four sessions of 75 s, 4-5 apples in each. Participant 1, the default before, kept its hands
       # over the bench's middle (BL and BR occupied at 91 % of decisions): the robot's first apple came after
       # 35-130 s in 5 of 11 runs, and none in the other 6 (60-120 s each).
       participant_seed: 3

@@ -33,3 +33,24 @@ def test_the_contact_condition_switches_off_the_separation_monitor_and_the_virtu
     assert Settings(safety="contact").identity()["safety"] == "contact"
     with pytest.raises(ValueError, match="safety must be monitor or contact, not 'off'"):
         Settings(safety="off")
+
+
+def test_a_session_s_twin_gives_each_arm_s_state_once_a_step_at_the_step_s_end() -> None:
+    # The services act once a lockstep step and read the newest states: those at the step's end.
+    from common.config import build_config
+    from proto import topics
+    from services.twin.config import Config
+    from services.twin.core import TwinCore
+
+    settings = Settings()
+    twin = {s.name: s for s in deployment_for(settings, "intent", 0).services}["twin"].config
+    core = TwinCore(build_config(Config, twin | {"worker": False}))
+    per_step = round(settings.lockstep_period_s * core.config.physics_hz)
+    at: dict[tuple, list[int]] = {}
+    for _ in range(4 * per_step):
+        for out in core.step():
+            if out.stream in (topics.JOINT_STATE, topics.GRIPPER_STATE):
+                at.setdefault((out.stream.name, out.instance), []).append(core.step_count)
+    assert set(at) == {(s.name, side) for s in (topics.JOINT_STATE, topics.GRIPPER_STATE) for side in ("left", "right")}
+    for steps in at.values():  # the first comes with the first physics step, before any tick was handled
+        assert steps == [1] + [k * per_step for k in range(1, 5)], steps

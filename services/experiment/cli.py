@@ -15,11 +15,13 @@ whole sessions too, and a resumed one adds the wall time of the report it finds 
 report's ``wall_s`` is the experiment's over all its invocations.
 
 ``--jobs N`` runs N sessions at once, each its own cell on a loopback port of its own (their order is still
-participant-major; results are written as each run finishes). A session in lockstep uses about 1.5 of
-this machine's 2 cores (its services answer each step in turn, some of them in parallel), so 2 jobs here
-finish sooner but not twice as soon; the planners' search budgets are wall time, so on a loaded machine
-more motions around the worker fall back to being planned without it (each session's ``task.log`` counts
-them): compare strategies within one experiment, run with one number of jobs.
+participant-major; results are written as each run finishes); the default is one a core this process may
+use, at most ``MAX_DEFAULT_JOBS``. A session in lockstep keeps 1.3-1.5 of this machine's 2 cores busy
+(its services answer each step in turn, some of them in parallel), so 2 jobs here finish sooner but not
+twice as soon (1.59 simulated seconds a wall second on seed 7, 2026-12-24, against 1.26-1.45 for one).
+The planners' search budgets are wall time, so on a loaded machine more motions around the worker fall
+back to being planned without it (each session's ``task.log`` counts them): compare strategies within
+one experiment, run with one number of jobs.
 
 ``hrcell experiment pool DIR DIR ... --out DIR``: the report of several such folders' runs together (they
 must share the cell, strategies, perception, safety and cut-off), each experiment's own figures beside it;
@@ -32,6 +34,7 @@ import argparse
 import concurrent.futures
 import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -58,6 +61,15 @@ def _int_list(text: str) -> tuple[int, ...]:
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r}: participants are numbers and ranges, like 0-15 or 0,2,5") from None
     return tuple(out)
+
+
+MAX_DEFAULT_JOBS = 4
+"""At most this many sessions at once unless ``--jobs`` asks for more (each cell takes about 1.6 GB)."""
+
+
+def default_jobs() -> int:
+    """Sessions at once without ``--jobs``: one a core that this process may run on, at most ``MAX_DEFAULT_JOBS``."""
+    return max(1, min(len(os.sched_getaffinity(0)), MAX_DEFAULT_JOBS))
 
 
 def _jobs(text: str) -> int:
@@ -90,8 +102,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "only the protective stop at a contact, as on HIP's YuMi")
     p.add_argument("--max-run-s", type=float, default=None, help="cut a run off after this much simulated time (default 300)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--jobs", type=_jobs, default=1, metavar="N",
-                   help="sessions at once, each its own cell on its own port (default 1; see the module's doc)")
+    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help=f"sessions at once, each its own cell on its own port (default: one a core, at most "
+                        f"{MAX_DEFAULT_JOBS}; see the module's doc)")
     p.add_argument("--fresh", action="store_true", help="discard the folder's earlier results")
     p.add_argument("--report-only", action="store_true",
                    help="write the report of the folder's finished sessions, and run nothing (a partial experiment)")
@@ -190,6 +203,8 @@ def cmd_picking(args: argparse.Namespace) -> int:
         print(f"hrcell experiment: {exc}", file=sys.stderr)
         return 2
     folder = Path(args.out or ("runs/experiment-picking-quick" if args.quick else "runs/experiment-picking"))
+    if args.jobs is None:
+        args.jobs = default_jobs()
     if args.report_only and args.fresh:
         print("hrcell experiment: --report-only reports what is there; --fresh would discard it", file=sys.stderr)
         return 2
@@ -204,6 +219,8 @@ def cmd_picking(args: argparse.Namespace) -> int:
     if resumed:
         print(f"hrcell experiment: resuming in {folder}: {len(sessions) - len(todo)} of {len(sessions)} sessions done")
     total_runs = len(sessions) * settings.runs
+    if todo:
+        print(f"hrcell experiment: {len(todo)} sessions to run, {min(args.jobs, len(todo))} at once (--jobs)", flush=True)
     console = [h for h in logging.getLogger().handlers if isinstance(h, logging.StreamHandler)]
     for h in console:
         h.setLevel(logging.WARNING)  # the sessions' supervisors log to their run folders

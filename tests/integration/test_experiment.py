@@ -30,6 +30,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     r = experiment("--quick", "--json", out, "--out", folder, "--jobs", "2")  # two sessions at once, each its own cell
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.count("starting the cell") == 3 and r.stdout.count("took") == 3
+    assert "3 sessions to run, 2 at once (--jobs)" in r.stdout
     report = json.loads(out.read_text())
     assert report["perception"] == "oracle" and report["failures"] == []
     for name in ("detection", "tracking", "intent"):

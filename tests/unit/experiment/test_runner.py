@@ -54,3 +54,13 @@ def test_a_session_s_twin_gives_each_arm_s_state_once_a_step_at_the_step_s_end()
     assert set(at) == {(s.name, side) for s in (topics.JOINT_STATE, topics.GRIPPER_STATE) for side in ("left", "right")}
     for steps in at.values():  # the first comes with the first physics step, before any tick was handled
         assert steps == [1] + [k * per_step for k in range(1, 5)], steps
+
+
+@pytest.mark.parametrize("cores, jobs", [(1, 1), (2, 2), (16, 4)])
+def test_without_jobs_the_experiment_runs_a_session_a_core_at_most_four(monkeypatch, cores: int, jobs: int) -> None:
+    import os
+
+    from services.experiment import cli
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)))
+    assert cli.default_jobs() == jobs == min(cores, cli.MAX_DEFAULT_JOBS)

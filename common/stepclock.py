@@ -28,6 +28,8 @@ class Step:
     """Simulated time since the step handled before it (0 for the first, and for a repeat), s."""
     repeat: bool = False
     """The twin asks again for a step already handed out: answer it again, do not handle it twice."""
+    sim_step: int | None = None
+    """The twin's physics step at the tick (its header's ``sim_step``): what messages judged at it carry."""
 
 
 class StepClock:
@@ -74,10 +76,10 @@ class StepClock:
             self._repeat = False
             tick, before = self._newest, self._handled
             if not self._is_new():
-                return Step(before.step, before.sim_time_ns / 1e9, 0.0, repeat=True)
+                return Step(before.step, before.sim_time_ns / 1e9, 0.0, repeat=True, sim_step=before.header.sim_step)
             self._handled = tick
         dt = 0.0 if before is None else max(0.0, (tick.sim_time_ns - before.sim_time_ns) / 1e9)
-        return Step(tick.step, tick.sim_time_ns / 1e9, dt)
+        return Step(tick.step, tick.sim_time_ns / 1e9, dt, sim_step=tick.header.sim_step)
 
     def _is_new(self) -> bool:
         return self._newest is not None and self._newest is not self._handled

@@ -12,7 +12,11 @@ robot's collision detection makes a protective stop, and then it continues.
 
 Time base: the wall clock, until a lockstep clock arrives; then each step of the twin is one control
 period (the step's length of simulated time), handled once and answered with ``step_done`` after its set
-points are sent, and a permit expires ``valid_for_s`` of simulated time after its ``sim_step``.
+points are sent, and a permit expires ``valid_for_s`` of simulated time after its ``sim_step``. A lockstep
+safety service judges each step (its verdict carries the step's ``sim_step``): the arm waits for that
+verdict before it sets the step's points, up to ``VERDICT_WAIT_S``, so that they follow the step's own
+verdict whichever service handles the tick first. Verdicts without a ``sim_step`` (a source off the
+clock) are not waited for.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ from proto import topics
 from services.arm.config import PORTS, Config
 from services.arm.core import Executor, TrajectoryError
 from services.arm.drivers import ArmAction, ArmDriver, DriverError, JointLimits, make_driver
+
+VERDICT_WAIT_S = 1.0
+"""In lockstep, how long (wall clock) a step waits for the safety verdict judged at it before it goes on
+with the permits it has (which expire as usual), s."""
 
 
 def _limits(robot: str, arm: str) -> tuple[list[str], JointLimits]:
@@ -51,6 +59,9 @@ class Arm(Service[Config]):
     def configure(self) -> None:
         cfg = self.config
         self._lock = threading.Lock()
+        self._verdict = threading.Condition(self._lock)
+        self._verdict_step: int | None = None  # the newest safety verdict's sim_step (None: none, or unstamped)
+        self._late_verdicts = 0
         self.drivers: dict[str, ArmDriver] = {}
         self.executors: dict[str, Executor] = {}
         self._gripper: dict[str, tuple[float, float]] = {}
@@ -108,6 +119,8 @@ class Arm(Service[Config]):
                 if entry.arm in self.executors:
                     scale = 0.0 if entry.flag == proto.Flag.STOP else float(np.clip(entry.speed_scale, 0.0, 1.0))
                     self._permits[entry.arm] = (scale, until)
+            self._verdict_step = msg.header.sim_step
+            self._verdict.notify_all()
 
     def _on_trajectory(self, key: str, msg: proto.Trajectory) -> None:
         ex = self.executors.get(msg.arm)
@@ -214,10 +227,24 @@ class Arm(Service[Config]):
             if step is None:
                 continue
             if not step.repeat:
+                self._await_verdict(step)
                 self.control_step(step.dt_s)
                 for arm in self.executors:
                     self._publish_status(arm)
             self.answer_step(step.step)
+
+    def _await_verdict(self, step) -> None:
+        """Wait until the safety verdict judged at ``step`` has come (see the module's doc)."""
+        if step.sim_step is None:
+            return
+        with self._verdict:
+            came = self._verdict.wait_for(lambda: self._verdict_step is None or self._verdict_step >= step.sim_step
+                                          or self.stop.is_set(), VERDICT_WAIT_S)  # fmt: skip
+        if not came:
+            self._late_verdicts += 1
+            if self._late_verdicts == 1 or self._late_verdicts % 100 == 0:
+                self.log.warning("lockstep step %d: no safety verdict for it after %.1f s (%d steps so far); going "
+                                 "on with the permits the arm has", step.step, VERDICT_WAIT_S, self._late_verdicts)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

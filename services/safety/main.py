@@ -3,14 +3,16 @@
 Consumes the body-tracking skeleton, each arm's joint state, optionally the hand intents (their
 freshness) and a lockstep clock, and the liveliness tokens of the services it depends on; produces
 ``SafetyState`` (one ``ArmSafety`` per arm: distance, virtual force, level, protective distance, flag,
-speed scale) at every skeleton frame and at least ``rate_hz`` times a second. The logic and its
-fail-safe policies are those of ``services.safety.core``.
+speed scale) at every skeleton frame and at least ``rate_hz`` times a second (in lockstep: once a step).
+The logic and its fail-safe policies are those of ``services.safety.core``.
 
 Time base: in realtime, a message's time is the earlier of its capture stamp and its arrival (a stamp
 from a clock ahead of this one cannot make old data look fresh), and deadlines run on this machine's
 wall clock. Once a lockstep clock arrives, times are simulated: a message's ``sim_step`` times the
 clock's step length, deadlines against the newest tick; each tick is answered with ``step_done`` after
-the verdict it leads to is published.
+the verdict it leads to is published. In lockstep that verdict, stamped with the tick's ``sim_step``, is
+the only one a step: a skeleton frame between ticks is taken in but not judged on its own, since the arms
+act at the tick, on the tick's verdict (``services.arm`` waits for it).
 """
 
 from __future__ import annotations
@@ -111,7 +113,8 @@ class Safety(Service[Config]):
             except BadSkeleton as exc:
                 self.bus.stats.reject(key, exc.reason)  # counted in the health message, logged once a second
                 return
-            self._publish()
+            if not self._lockstep:  # in lockstep the step's tick judges it, with the step's arm states
+                self._publish()
 
     def _on_joint_state(self, key: str, msg: JointState) -> None:
         with self._lock:
@@ -166,8 +169,8 @@ class Safety(Service[Config]):
             with self._lock:
                 wait = self._last_publish + period - time.monotonic()
                 if wait <= 0:
-                    # In lockstep simulated time stands still between ticks, and each tick and skeleton
-                    # brings its verdict: one more now would judge the same moment again.
+                    # In lockstep simulated time stands still between ticks, and each tick brings its
+                    # verdict: one more now would judge the same moment again.
                     if not self._lockstep:
                         self._publish()
                     wait = period

@@ -180,3 +180,64 @@ def test_a_contact_with_the_worker_makes_a_protective_stop_then_the_arm_continue
     _wait_state(status, {ExecutionState.DONE}, 10.0)
     time.sleep(0.5)
     assert np.abs(np.array(_latest(joints).position_rad) - q1).max() < 0.02
+
+
+def test_in_lockstep_each_step_waits_for_the_safety_verdict_judged_at_it(cell_file, supervise, cell_bus):
+    # The probe plays a lockstep safety service that is slow to judge: each tick's verdict, stamped with
+    # the tick's sim_step, goes out DELAY_S after the tick. The arm answers a step only once it has it.
+    delay_s = 0.15
+    cf = cell_file([
+        {"name": "twin", "module": "services.twin", "restart": {"policy": "never"},
+         "config": {"render": False, "worker": False, "robot": "baxter", "mode": "lockstep", "lockstep_services": ["arm"]},
+         "inputs": {"joint_command": "arm/joint_command", "gripper_command": "arm/gripper_command",
+                    "step_done": "*/step_done"}},
+        {"name": "arm", "module": "services.arm", "restart": {"policy": "never"},
+         "config": {"robot": "baxter", "arms": [ARM]},
+         "inputs": {"safety": "*/safety", "joint_state": "twin/joint_state", "gripper_state": "twin/gripper_state",
+                    "clock": "twin/clock"}},
+    ])  # fmt: skip
+    supervise(cf)
+    bus = cell_bus(cf.cell, cf.endpoint, service="probe")
+    verdicts = bus.publisher(topics.SAFETY)
+    lock = threading.Lock()
+    ticks: dict[int, tuple[int, float]] = {}  # step -> its sim_step, when it came (monotonic)
+    judged: dict[int, float] = {}  # sim_step -> when its verdict went out
+    answered: dict[int, float] = {}  # step -> when the arm first answered it
+
+    def judge(sim_step: int) -> None:
+        with lock:
+            judged[sim_step] = time.monotonic()
+        verdicts.publish(SafetyState(header=Header(sim_step=sim_step), valid_for_s=0.1, arms=[
+            ArmSafety(arm=ARM, min_distance_m=2.0, flag=Flag.GO, speed_scale=1.0)]))  # fmt: skip
+
+    def on_clock(key, tick):
+        with lock:
+            if tick.mode != "lockstep" or tick.step in ticks:
+                return  # a repeat of a tick still waited for
+            ticks[tick.step] = (tick.header.sim_step, time.monotonic())
+        threading.Timer(delay_s, judge, args=(tick.header.sim_step,)).start()
+
+    def on_done(key, msg):
+        with lock:
+            answered.setdefault(msg.step, time.monotonic())
+
+    def after_first_verdict() -> list[int]:
+        """The answered steps that came well after the first verdict: the arm has verdicts to wait for."""
+        with lock:
+            first = min(judged.values(), default=float("inf"))
+            return [k for k in sorted(answered) if ticks[k][1] > first + 0.05]
+
+    bus.subscribe_stream(topics.CLOCK, "twin", callback=on_clock)
+    bus.subscribe_stream(topics.STEP_DONE, "arm", callback=on_done)
+    deadline = time.monotonic() + 90.0
+    while time.monotonic() < deadline and len(after_first_verdict()) < 8:
+        time.sleep(0.1)
+    steps = after_first_verdict()
+    assert len(steps) >= 8, f"{len(answered)} steps answered, {len(steps)} after the first verdict"
+    with lock:
+        for step in steps:
+            sim_step, _ = ticks[step]
+            assert sim_step in judged and answered[step] >= judged[sim_step], (step, sim_step)
+        # Each waited about as long as the verdict took: the twin's steps are as slow as its safety.
+        gaps = [answered[k] - ticks[k][1] for k in steps]
+        assert min(gaps) >= delay_s * 0.9, gaps

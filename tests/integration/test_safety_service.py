@@ -175,8 +175,13 @@ def test_in_lockstep_each_tick_is_answered_and_deadlines_run_in_simulated_time(
         verdict = tick(k, with_skeleton=False)
     assert set(flags(verdict).values()) == {Flag.STOP}
     assert all("skeleton stale (0.250 s old" in a.reason for a in verdict.arms)
-    # Between ticks simulated time stands still: no verdict is judged again on the wall clock's rate.
+    # Between ticks simulated time stands still: no verdict is judged again on the wall clock's rate, nor
+    # on a skeleton frame (the next tick judges it, when the arms act).
     n = len(states)
+    skeleton.publish(Skeleton(header=Header(sim_step=9 * steps_per_tick), body_id=1,
+                              joints=[SkeletonJoint(name=j, xyz_m=p) for j, p in FAR.items()]))  # fmt: skip
     time.sleep(0.3)
     assert len(states) == n, f"{len(states) - n} verdicts in 0.3 s with the clock stopped"
+    verdict = tick(9, with_skeleton=False)
+    assert set(flags(verdict).values()) == {Flag.GO}, "the tick judged the frame taken in before it"
     assert proc.poll() is None

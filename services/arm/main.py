@@ -28,7 +28,7 @@ import numpy as np
 
 import proto
 from common.service import Service, run_service
-from common.stepclock import StepClock
+from common.stepclock import Step, StepClock
 from proto import topics
 from services.arm.config import PORTS, Config
 from services.arm.core import Executor, TrajectoryError
@@ -233,7 +233,7 @@ class Arm(Service[Config]):
                     self._publish_status(arm)
             self.answer_step(step.step)
 
-    def _await_verdict(self, step) -> None:
+    def _await_verdict(self, step: Step) -> None:
         """Wait until the safety verdict judged at ``step`` has come (see the module's doc)."""
         if step.sim_step is None:
             return

@@ -110,10 +110,10 @@ class Settings:
 
     def overrides(self, strategy: str, participant: int, first_run: int = 1) -> list[str]:
         waits = ", ".join(LOCKSTEP_SERVICES)
-        # The services act once a step, on the newest arm states. One state an arm a step, at the step's
-        # end, is the one they read at the robot's own rate too (Baxter's 100 Hz: the last of five). The
-        # other four cost the cell about a sixth of its CPU (each goes to four services); without them the
-        # verdicts safety judges between steps, on a skeleton frame, use an arm state up to a step old.
+        # The services act once a step, on the newest arm states (safety judges each step at its tick). One
+        # state an arm a step, at the step's end, is the one they read at the robot's own rate too (Baxter's
+        # 100 Hz: the last of five); the other four cost the cell about a sixth of its CPU (each went to four
+        # services).
         state_hz = 1.0 / self.lockstep_period_s
         return [
             "twin.mode=lockstep", f"twin.lockstep_services=[{waits}]", f"twin.lockstep_period_s={self.lockstep_period_s}",

@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import proto
@@ -33,6 +34,9 @@ MAX_S = 600.0
 that the first pick took."""
 SETTLE_S = 1.5
 """After the pick, the cell runs this much longer before it is stopped (wall clock, s)."""
+SCENE_GAP_S = 5.0
+"""The longest hole in the recorded scene states (capture time, s): 50 of the twin's 10 Hz periods; 1.6 s
+was the longest in a run on 2 cores (2026-12-24)."""
 
 
 def _listening(port: int) -> bool:
@@ -70,7 +74,12 @@ def test_the_default_cell_picks_an_apple_into_a_robot_buffer_next_to_the_worker(
     assert picked, f"no pick in {MAX_S:.0f} s: {task_log[-3000:]}"
     assert json.loads((run / "run.json").read_text())["ok"]
     states = object_positions(run / "recording.rrd")
-    assert len(states) > 100  # the scene, all along
+    # The scene, all along: the twin sends it at 10 Hz of its clock, fewer when it runs behind real time
+    # (a slow machine), so the check is on coverage, not on a count: no hole of SCENE_GAP_S, at least 1 Hz.
+    times_s = np.array([t for t, _ in states], float) * 1e-9
+    span_s = times_s[-1] - times_s[0] if len(states) else 0.0
+    assert span_s > 5.0 and len(states) >= span_s, (len(states), span_s)
+    assert np.diff(times_s).max() < SCENE_GAP_S, np.diff(times_s).max()
     in_buffers = [apples_in_robot_buffers(centres, PICKING_V1) for _, centres in states]
     assert in_buffers[0] == 0 and max(in_buffers) >= 1, task_log[-3000:]
     # The worker was there and picking too: apples reached the worker's buffer.

@@ -64,7 +64,8 @@ class Config:
     worker_clearance_m: float = 0.10
     """Kept from the worker's capsules (the safety service's body model) by motions planned around it, m."""
     worker_horizon_s: float = 0.4
-    """The worker's limbs are also kept clear of where their measured velocity takes them in this long, s."""
+    """Under intent, the worker's limbs are also kept clear of where their measured velocity takes them in
+    this long, s (tracking: of the limbs where they are; ``strategy.LOOKS_AHEAD``)."""
     predicted_height_m: float = 0.30
     """Under intent, the space over a predicted area up to this height above the bench is kept clear, m."""
     worker_time_budget_s: float = 0.5
@@ -79,7 +80,8 @@ class Config:
     a run), but the default cell in real time then picked no apple in 90 s, three times out of three
     (0.4 s: 1 and 2; unwatched: 2 and 3); 0.6 s with the worker 0.2 s ahead 0.25 / 0.33."""
     watch_worker_horizon_s: float = 0.4
-    """The watch's worker: each limb now and where its measured velocity takes it in this long, s."""
+    """The watch's worker: each limb now and, under intent, where its measured velocity takes it in this
+    long, s (tracking: the limbs now)."""
     watch_clearance_m: float = 0.03
     """A running motion meets the worker when it comes this near its limbs (beyond the planner's margin), m."""
     cycle: CycleConfig = field(default_factory=CycleConfig)

@@ -26,8 +26,8 @@ from proto.intent import UNKNOWN
 from services.task.config import PORTS, Config
 from services.task.core import ArmCycle, ArmView
 from services.task.motion import BusMotion, area_below
-from services.task.strategy import (Apple, Hand, OccupancyStats, likely_areas, likely_task_areas, occupied_areas,
-                                   predicted_areas)
+from services.task.strategy import (Apple, Hand, OccupancyStats, likely_areas, likely_task_areas, limbs_horizon_s,
+                                   occupied_areas, predicted_areas)
 from services.task.worker import BadSkeleton, Bodies, area_obstacles, body_obstacles
 
 WRISTS = {"left": "wrist_left", "right": "wrist_right"}
@@ -266,7 +266,7 @@ class Task(Service[Config]):
             return made[horizon_s]
 
         def shapes() -> list[proto.Shape]:
-            out = list(limbs_ahead(c.worker_horizon_s))
+            out = list(limbs_ahead(limbs_horizon_s(c.strategy, c.worker_horizon_s)))
             if c.strategy == "intent" and bodies:
                 areas = predicted_areas(self.layout, hands, distance_m=c.presence_distance_m,
                                         speed_m_s=c.presence_speed_m_s)  # fmt: skip
@@ -274,7 +274,7 @@ class Task(Service[Config]):
             return out
 
         def limbs() -> list[proto.Shape]:
-            return limbs_ahead(c.watch_worker_horizon_s)
+            return limbs_ahead(limbs_horizon_s(c.strategy, c.watch_worker_horizon_s))
 
         self.motion.around(shapes, c.worker_clearance_m, c.worker_time_budget_s, watch=limbs if c.watch_horizon_s > 0 else ())
 

@@ -10,11 +10,12 @@ Strategies:
 
 * ``detection``: the worker is ignored; the arm picks the apple of its areas nearest its buffer.
 * ``tracking``: the areas that a present hand is in now are occupied (any point of it from the wrist to
-  the tip, when the tracker gives the tip).
+  the tip, when the tracker gives the tip); the arms' motions keep clear of the limbs where they are.
 * ``intent``: the areas that a present hand is in now, or is predicted to reach (its squeezed label),
   are occupied; and, while the prediction says so, the areas it is likely to reach (``likely_areas``:
   those whose predicted probabilities over the horizon add up to ``Config.intent_likely_frames`` frames
-  or more), without fringe or hold (``likely_task_areas``).
+  or more), without fringe or hold (``likely_task_areas``); the arms' motions keep clear of the limbs
+  where they are and where their velocities take them (``LOOKS_AHEAD``).
 
 A hand counts as present (the paper's gating, which keeps the robot non-collaborative while the worker
 does something else) when its wrist or tip is within ``presence_distance_m`` of the collaborative region, or
@@ -43,6 +44,17 @@ from proto import Flag
 from proto.intent import NON_COLLABORATIVE, UNKNOWN
 
 STRATEGIES = ("detection", "tracking", "intent")
+LOOKS_AHEAD = frozenset({"intent"})
+"""The strategies that see where the worker is going as well as where it is: their motions are planned
+and watched against each limb where its measured velocity takes it (``Config.worker_horizon_s``,
+``watch_worker_horizon_s``), and, under intent, against the predicted areas. Tracking knows the
+present only, as HIP's human tracking does: the limbs where they are."""
+
+
+def limbs_horizon_s(strategy: str, horizon_s: float) -> float:
+    """How far ahead ``strategy`` sees the worker's limbs, s: ``horizon_s`` for those that look ahead, else
+    0 (the limbs where they are)."""
+    return horizon_s if strategy in LOOKS_AHEAD else 0.0
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from proto.sensors import BODY_JOINTS
 from services.planner.collision import Obstacle
 from services.safety.config import HumanConfig
 from services.safety.human import HumanTracker
+from services.task.strategy import limbs_horizon_s
 from services.task.worker import GROUP, BadSkeleton, Bodies, area_obstacles, body_obstacles, capsule
 
 
@@ -58,6 +59,17 @@ def test_a_moving_hand_is_also_kept_clear_of_where_it_is_going_and_a_still_one_i
     assert 0.2 < lo[0] - body.a_m[i][0] < 0.4, "the wrist 0.4 s ahead at ~0.9 m/s (filtered)"
     lo, hi = _ends(moving["hand_right:path_a"])
     assert np.allclose(lo, body.a_m[i]) and np.allclose(hi, body.a_m[i] + 0.4 * body.va_m_s[i])
+
+
+def test_tracking_keeps_clear_of_the_limbs_where_they_are_and_intent_also_of_where_they_are_going():
+    tracker = HumanTracker(HumanConfig())
+    for k in range(6):  # the right hand at 0.9 m/s toward the robot
+        tracker.update(_skeleton(k / 30, (0.03 * k, 0.0, 0.0)), k / 30)
+    body = tracker.shapes()
+    seen = {s: {o.name for o in body_obstacles(body, limbs_horizon_s(s, 0.4))} for s in ("tracking", "intent")}
+    assert seen["tracking"] == {limb.name for limb in HumanConfig().limbs}
+    assert {"hand_right:ahead", "hand_right:path_a"} <= seen["intent"] and seen["tracking"] < seen["intent"]
+    assert limbs_horizon_s("detection", 0.4) == 0.0
 
 
 def test_a_predicted_area_is_kept_clear_up_to_its_edges_and_b_is_one_box():

@@ -300,13 +300,17 @@ def cmd_picking(args: argparse.Namespace) -> int:
     # A resumed experiment's wall time is its earlier invocations' (the report each leaves, interrupted or
     # not) and this one's.
     wall_s = earlier_wall_s(folder) if args.report_only or resumed else None
+    jobs = earlier_jobs(folder) if args.report_only or resumed else []
     if not args.report_only:
         wall_s = (wall_s or 0.0) + time.monotonic() - started
+        if todo:
+            jobs.append(min(args.jobs, len(todo)))
     try:  # a Ctrl-C now stops the report, not the runs: they are in results.jsonl already
         summary = summarise(results, settings.identity(), wall_s=wall_s)
         summary["failures"] = failures
         summary["sessions_done"] = sum(_complete(results, settings, s, p) is not None for p, s in sessions)
         summary["sessions_planned"] = len(sessions)
+        summary["jobs"] = jobs
         _write_report(summary, folder, args.json)
     except KeyboardInterrupt:
         print(f"hrcell experiment: interrupted while writing the report; {len(results)} runs kept in {results_path}; "
@@ -379,14 +383,29 @@ def cmd_collisions(args: argparse.Namespace) -> int:
     return 0
 
 
+def _earlier_report(folder: Path) -> dict:
+    """The folder's report.json, {} when there is none to read."""
+    try:
+        report = json.loads((folder / "report.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return report if isinstance(report, dict) else {}
+
+
 def earlier_wall_s(folder: Path) -> float | None:
     """The wall time in the folder's report (the run that made its results: ``--report-only`` writes the
     report again, with another test, say, and keeps it); None when there is none to read."""
-    try:
-        wall = json.loads((folder / "report.json").read_text()).get("wall_s")
-    except (OSError, ValueError, AttributeError):
-        return None
+    wall = _earlier_report(folder).get("wall_s")
     return float(wall) if isinstance(wall, (int, float)) and not isinstance(wall, bool) else None
+
+
+def earlier_jobs(folder: Path) -> list[int]:
+    """The ``--jobs`` of each invocation that ran sessions for the folder's report, in order ([] when its
+    report has none: no report, or one from before reports recorded it)."""
+    jobs = _earlier_report(folder).get("jobs")
+    if not isinstance(jobs, list) or not all(isinstance(j, int) and not isinstance(j, bool) and j > 0 for j in jobs):
+        return []
+    return jobs
 
 
 def _print_table(summary: dict) -> None:

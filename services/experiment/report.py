@@ -378,5 +378,7 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
                   "with a strategy) are done; `hrcell experiment picking` with the same settings and folder resumes."]
     if summary.get("wall_s") is not None:
         together = " (the experiments' together)" if "pooled_from" in summary else ""
-        lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min{together}."]
+        jobs = summary.get("jobs") or []
+        at_once = f", {', then '.join(map(str, jobs))} session{'s' if jobs[-1] > 1 else ''} at once (`--jobs`)" if jobs else ""
+        lines += ["", f"Wall time: {summary['wall_s'] / 60:.1f} min{together}{at_once}."]
     return "\n".join(lines) + "\n"

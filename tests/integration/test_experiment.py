@@ -45,6 +45,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     for path in report["plots"].values():
         assert Path(path).read_bytes()[:4] == b"\x89PNG"
     assert "| intent | 1 |" in (folder / "report.md").read_text()
+    assert report["jobs"] == [2] and "2 sessions at once (`--jobs`)" in (folder / "report.md").read_text()
     # Every session's cell left its run folder, and the services stopped cleanly.
     cells = sorted((folder / "cells").iterdir())
     assert len(cells) == 3 and all(json.loads((c / "run.json").read_text())["ok"] for c in cells)
@@ -76,6 +77,7 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     assert "3 of 3 sessions done" in again.stdout and "starting the cell" not in again.stdout
     assert json.loads(out.read_text())["strategies"] == report["strategies"]
     assert json.loads(out.read_text())["wall_s"] >= report["wall_s"], "a resumed run adds the wall time before it"
+    assert json.loads(out.read_text())["jobs"] == [2], "the invocation that ran the sessions; this one ran none"
 
     # --report-only reports what is there and runs nothing.
     only = experiment("--quick", "--report-only", "--out", folder, timeout_s=60.0)

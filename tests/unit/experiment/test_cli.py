@@ -43,6 +43,17 @@ def test_report_only_keeps_the_wall_time_of_the_report_it_replaces(tmp_path) -> 
         assert earlier_wall_s(tmp_path) is None, text
 
 
+def test_a_resumed_experiment_keeps_the_jobs_of_the_invocations_before_it(tmp_path) -> None:
+    from services.experiment.cli import earlier_jobs
+
+    assert earlier_jobs(tmp_path) == [], "no report yet"
+    (tmp_path / "report.json").write_text('{"wall_s": 60.0, "jobs": [1, 2]}')
+    assert earlier_jobs(tmp_path) == [1, 2]
+    for text in ('{"wall_s": 60.0}', '{"jobs": [0]}', '{"jobs": [true]}', '{"jobs": 2}', "[1, 2]", "not json"):
+        (tmp_path / "report.json").write_text(text)
+        assert earlier_jobs(tmp_path) == [], text
+
+
 def test_runs_without_their_settings_are_kept_and_refused_not_discarded(tmp_path) -> None:
     """A folder with results but no settings.json (copied by hand, say): neither a run nor ``--report-only``
     deletes them; ``--fresh`` does, as asked."""

@@ -34,19 +34,27 @@ configured) until a target is free. An arm going down to its target when the gri
 occupied goes straight back up (``CycleConfig.escape_descent``). SLOW and STOP are the safety
 service's: the arm service slows and pauses the motion and then resumes the same trajectory.
 
+The run's last apples are the worker's (``CycleConfig.worker_apple_s``): under a strategy that sees the
+worker, an arm starts a pick, and keeps approaching its target, only while the worker has enough other
+apples to keep it busy until the pick would be done; else it goes home (HOME) and the worker takes the
+apple. The worker leaves an apple alone while an arm is over it, so a pick that ends after the worker's
+last apple is time the worker spends waiting. If no apple leaves the bench for ``worker_stall_s``, the
+worker is not taking the rest, and the arms take them.
+
 The running motion is watched (``CycleConfig.watch_worker``): every tick, the next stretch of the
 trajectory the arm executes is checked against the worker as it is now (``Motion.blocked_ahead``); when
 the two meet, a motion to a point or home is planned again around the worker from where the arm is (and
 taken if its own next stretch is clear), else the arm holds where it is (``Motion.hold``; or, when the
 worker would come into it there, retreats from the worker: ``CycleConfig.retreat_m``) and, each time
-the hold ends, asks again for the rest of its motion (a line: what is left of it); after ``max_hold_s``
-of holding it takes the motion as the planner gives it, around the worker or not.
+the hold ends, asks again for the rest of its motion (a line: what is left of it; of the lift in phase 2,
+its height only, so that it does not go back over the apple's place); after ``max_hold_s`` of holding it
+takes the motion as the planner gives it, around the worker or not.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Sequence
+from collections.abc import Sequence, Set
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -181,6 +189,19 @@ class CycleConfig:
     default cell's arms went home at nearly every HOME and picked no apple in 60 s beside the worker
     (tests/integration/test_cell_picks.py, twice), and the partial experiment's robot got 0.1-0.2 apples
     a run under tracking and intent."""
+    worker_apple_s: float = 2.0
+    """How long the worker takes to pick an apple, s. With it > 0, an arm of a strategy that sees the
+    worker (``ArmCycle.leaves_to_worker``), the worker in view, starts a pick, and keeps approaching its
+    target, only while the apples the worker has besides (on the bench, no arm's target) would keep the
+    worker busy for ``pick_s`` or more; else it leaves the target to the worker and goes home. The worker
+    leaves an apple alone while an arm is over it, so a robot pick that ends after the worker's last apple
+    makes the run longer by the difference. 0: off (the arms take what they can)."""
+    pick_s: float = 8.0
+    """How long a robot pick takes with nothing in its way, first GO to release, s (``worker_apple_s``):
+    7.9 s at the median under detection on seed 8's scenes."""
+    worker_stall_s: float = 5.0
+    """No apple has left the bench for this long: the worker is not taking the ones left (out of its reach,
+    or kept off by the robot's arms), and the arms take them after all, s (``worker_apple_s``)."""
 
 
 @dataclass
@@ -238,6 +259,8 @@ class ArmCycle:
     buffer_capacity: int = 3
     correction_interval_s: float = 0.0
     """At least this long between two corrective re-plans (SWITCH, AVOID, HOME)."""
+    leaves_to_worker: bool = False
+    """The strategy sees the worker: the run's last apples may be left to it (``CycleConfig.worker_apple_s``)."""
     phase: Phase = Phase.HOME
     target: Apple | None = None
     buffer_count: int = 0
@@ -266,6 +289,9 @@ class ArmCycle:
     """Holding for the worker since then (the trajectory sent last is a hold)."""
     _blocked_until: dict[int, float] = field(default_factory=dict)
     """Targets the worker's body blocked, and until when they are not taken again, s."""
+    _bench_n: int = -1
+    _bench_changed_s: float = 0.0
+    """How many apples were on the bench, and when that number last changed, s (``worker_stall_s``)."""
     _now_s: float = 0.0
     _seen: tuple = ((), frozenset(), frozenset())
     """This tick's apples, occupied areas and apples the other arm has taken."""
@@ -276,6 +302,8 @@ class ArmCycle:
     """Holds replaced by a retreat from the worker (``CycleConfig.retreat_m``)."""
     escapes: int = 0
     """Descents given up because the gripper's area became occupied (``CycleConfig.escape_descent``)."""
+    left_to_worker: int = 0
+    """Approaches given up to leave the target to the worker (``CycleConfig.worker_apple_s``)."""
 
     # --- state for the status message
     def status(self) -> ArmTask:
@@ -326,16 +354,22 @@ class ArmCycle:
         self._gripper_step = what
         self.wait_until_s = now_s + self.config.gripper_settle_s
 
-    def _choose(self, apples: Sequence[Apple], occupied: set[str], taken: set[int]) -> Apple | None:
-        return choose_target(self.layout, self.arm, apples, occupied=occupied, taken=taken, avoid_m=self.avoid_m,
-                             keep_away_m=self.config.keep_away_m)  # fmt: skip
+    def _choose(self, apples: Sequence[Apple], occupied: set[str], taken: set[int],
+                excluded: Set[int] = frozenset()) -> Apple | None:  # fmt: skip
+        """The strategy's target among the apples no other arm has ``taken`` and not ``excluded``; None also
+        when the apples are the worker's to finish (``CycleConfig.worker_apple_s``)."""
+        target = choose_target(self.layout, self.arm, apples, occupied=occupied, taken=taken | excluded,
+                               avoid_m=self.avoid_m, keep_away_m=self.config.keep_away_m)  # fmt: skip
+        if target is not None and self._worker_busy_s(apples, taken, target.object_id) < self.config.pick_s:
+            return None
+        return target
 
     def _start_pick(self, apples: Sequence[Apple], occupied: set[str], taken: set[int], motion: Motion,
                     actions: list[Action]) -> None:  # fmt: skip
         self._after_avoid = False
         gave_up = {i for i, n in self._failures.items() if n >= self.config.max_plan_failures}
         gave_up |= {i for i, t in self._blocked_until.items() if t > self._now_s}
-        target = self._choose(apples, occupied, taken | gave_up)
+        target = self._choose(apples, occupied, taken, gave_up)
         if target is None:
             if self.phase != Phase.HOME:
                 self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None))
@@ -356,6 +390,8 @@ class ArmCycle:
         self.avoid_m = tuple(avoid_m)
         self._now_s = now_s
         self._seen = (apples, occupied, taken)
+        if len(apples) != self._bench_n:
+            self._bench_n, self._bench_changed_s = len(apples), now_s
         self._refine_target(apples)
         if self._target_gone(now_s, apples, view):
             gone = self.target.object_id
@@ -364,7 +400,7 @@ class ArmCycle:
             self._start_pick(apples, occupied, taken, motion, actions)
             self.reason = f"target {gone} gone"
             return actions
-        if self._escape(view, occupied, motion, actions):
+        if self._escape(view, occupied, motion, actions) or self._leave_target(apples, taken, motion, actions):
             return actions
         if self.moving:
             if view.execution == ExecutionState.ABORTED:
@@ -470,6 +506,31 @@ class ArmCycle:
         self._corrected_at_s = self._now_s
         self.escapes += 1
         self.reason = f"the gripper's area {view.arm_area} is occupied: up from the descent"
+        return True
+
+    def _worker_busy_s(self, apples: Sequence[Apple], taken: set[int], target_id: int) -> float:
+        """How long the apples the worker has besides ``target_id`` (on the bench, no arm's target) would keep
+        it busy, s; infinite when the rule is off, the worker is not in view, or it has taken none for
+        ``worker_stall_s`` (``worker_apple_s``)."""
+        c = self.config
+        if (not self.leaves_to_worker or c.worker_apple_s <= 0 or not self.avoid_m
+                or self._now_s - self._bench_changed_s >= c.worker_stall_s):
+            return float("inf")
+        others = sum(1 for a in apples if a.object_id != target_id and a.object_id not in taken)
+        return others * c.worker_apple_s
+
+    def _leave_target(self, apples: Sequence[Apple], taken: set[int], motion: Motion, actions: list[Action]) -> bool:
+        """On the way to a target (phase 0), the worker running out of other apples before the pick would be
+        done (``worker_apple_s``): leave the target to the worker and go home (HOME); True when sent."""
+        t = self.target
+        if self.phase != Phase.APPROACH or t is None or self._after_avoid:
+            return False
+        busy_s = self._worker_busy_s(apples, taken, t.object_id)
+        if busy_s >= self.config.pick_s or not self._send(motion.home(self.arm), Phase.HOME, actions, ("home", None)):
+            return False
+        self.target, self.flag = None, Flag.HOME
+        self.left_to_worker += 1
+        self.reason = f"target {t.object_id} left to the worker (its other apples: {busy_s:.1f} s)"
         return True
 
     def _correct(self, view: ArmView, apples, occupied, taken, motion: Motion, actions: list[Action]) -> None:
@@ -653,6 +714,10 @@ class ArmCycle:
         patient = now_s - self._held_since_s < self.config.max_hold_s
         if kind == "line":
             left = end - np.asarray(view.gripper_m, float) if view.gripper_m is not None else np.zeros(3)
+            if self.phase == Phase.RETREAT:
+                # The lift is for height: after a hold, or a retreat from the worker, what is left of it goes
+                # straight up, not back over the apple's place (where the worker's hands are).
+                left = np.array([0.0, 0.0, max(float(left[2]), 0.0)])
             if float(np.linalg.norm(left)) < self.config.line_done_m:  # done (or, without joints, taken as done)
                 self._held_since_s = None
                 self._arrived(now_s, view, actions)

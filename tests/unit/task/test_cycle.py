@@ -423,6 +423,31 @@ def test_a_held_descent_goes_on_with_what_is_left_of_it():
     assert [a.gripper[0] for a in actions if a.gripper] == [CycleConfig().closed_width_m]
 
 
+
+def test_a_held_lift_goes_on_straight_up_from_wherever_the_gripper_is():
+    """Phase 2 lifts the apple to the approach height. After a hold, and after a retreat from the worker,
+    what is left of it is height only: it does not go back over the apple's place, where the worker is."""
+    c, m, tick = _watched()
+    at = APPLES[0].centre_m.copy()
+    tick(0.1, execution=DONE)  # above the apple: open the gripper
+    tick(1.0, execution=None, gripper=at + [0, 0, 0.12])  # opened: the descent
+    tick(1.5, execution=DONE, gripper=at)  # down: close
+    tick(2.5, execution=None, gripper=at)  # closed on the apple: the lift
+    assert c.phase == Phase.RETREAT and m.calls[-1] == ("line", "left", 0.12)
+    m.blocked = {"line"}
+    tick(2.6, gripper=at + [0, 0, 0.05])
+    assert m.calls[-1][0] == "hold"
+    m.blocked = set()
+    aside = at + [0.06, 0.08, 0.05]  # moved off the line while it held (the worker pushed, a retreat)
+    tick(3.0, execution=DONE, gripper=aside)
+    assert m.calls[-1] == ("line", "left", 0.07), "up by what is left, nothing across"
+    # Held again at the approach height, off to the side: the lift is done, the grasp check follows.
+    m.blocked = {"line"}
+    tick(3.1, gripper=at + [0.1, 0.1, 0.12])
+    n = len(m.calls)
+    tick(3.5, execution=DONE, gripper=at + [0.1, 0.1, 0.12])
+    assert len(m.calls) == n and c._gripper_step == "check" and c.phase == Phase.RETREAT
+
 class CorneredMotion(WatchingMotion):
     """WatchingMotion where the worker is coming into the arm where it stands (a hold meets it, as does
     the way home), and the ends of the first ``blocked_retreats`` level lines asked meet it too."""
@@ -551,3 +576,65 @@ def test_a_target_chosen_again_is_aimed_at_from_its_new_detections_only():
     c.tick(5.0, ArmView(), [later], set(), set(), m)
     c.tick(5.1, ArmView(execution=MOVING), [apple(1, 0.301, 0.05)], set(), set(), m)
     np.testing.assert_allclose(c.target.centre_m, [0.3005, 0.05, L.table_height_m + 0.035])
+
+
+WORKER = (np.array([0.0, -0.45, 0.95]),)
+"""A wrist of the worker, in view at the bench's near edge (``avoid_m``)."""
+
+LEFT_APPLES = [apple(i, 0.33 + 0.04 * (i % 3), -0.02 + 0.05 * (i // 3)) for i in range(1, 7)]
+"""Six apples in the left arm's area A."""
+
+
+def _sharing(leaves: bool = True, worker_apple_s: float = 2.0):
+    c = ArmCycle("left", L, config=CycleConfig(worker_apple_s=worker_apple_s, pick_s=8.0), leaves_to_worker=leaves)
+    m = ScriptedMotion()
+
+    def tick(t, apples, taken=frozenset(), execution=None, avoid=WORKER):
+        return c.tick(t, ArmView(execution=execution), apples, set(), set(taken), m, avoid_m=avoid)
+
+    return c, m, tick
+
+
+def test_an_arm_leaves_the_run_s_last_apples_to_the_worker():
+    """With ``worker_apple_s`` 2 s and a pick of 8 s, a pick starts only if the worker has 4 other apples to
+    take meanwhile; an approach is given up (HOME) when the worker has fewer left."""
+    c, m, tick = _sharing()
+    tick(0.0, LEFT_APPLES[:4])  # the target and 3 others: 6 s of the worker's, less than a pick
+    assert c.target is None and m.calls == [] and c.phase == Phase.HOME
+    tick(0.1, LEFT_APPLES[:5])
+    assert c.target is not None and m.calls[-1][0] == "to_point" and c.phase == Phase.APPROACH
+    mine = c.target.object_id
+    others = [a for a in LEFT_APPLES[:5] if a.object_id != mine]
+    tick(0.2, [c.target, *others[:3]], execution=MOVING)  # the worker took one: 3 left besides
+    assert c.target is None and c.flag is Flag.HOME and m.calls[-1] == ("home", "left") and c.left_to_worker == 1
+    assert f"target {mine} left to the worker" in c.reason
+    # The other arm's target is not the worker's: 4 others, one of them taken, is too few.
+    c, m, tick = _sharing()
+    tick(0.0, LEFT_APPLES[:5], taken={LEFT_APPLES[4].object_id})
+    assert c.target is None
+
+
+def test_the_last_apples_are_the_robot_s_too_under_detection_without_the_worker_in_view_or_with_the_rule_off():
+    for c, m, tick in (_sharing(leaves=False), _sharing(worker_apple_s=0.0)):
+        tick(0.0, LEFT_APPLES[:1])
+        assert c.target is not None
+    c, m, tick = _sharing()
+    tick(0.0, LEFT_APPLES[:1], avoid=())
+    assert c.target is not None, "no worker in view: nobody to leave the apple to"
+    tick(0.1, LEFT_APPLES[:1], execution=MOVING)  # the worker comes into view: the approach is given up
+    assert c.target is None and c.left_to_worker == 1
+
+
+def test_apples_the_worker_does_not_take_are_the_robot_s_after_all():
+    """The worker takes no apple for ``worker_stall_s`` (5 s): they are out of its reach, or it keeps off
+    them for the robot's arms; waiting on would never end the run."""
+    c, m, tick = _sharing()
+    tick(0.0, LEFT_APPLES[:3])
+    assert c.target is None
+    tick(4.9, LEFT_APPLES[:3])
+    assert c.target is None
+    tick(5.0, LEFT_APPLES[:3])
+    assert c.target is not None and m.calls[-1][0] == "to_point"
+    # One leaves the bench (the worker is at work again): the rule holds again, and the approach is given up.
+    tick(5.1, [c.target, *[a for a in LEFT_APPLES[:3] if a.object_id != c.target.object_id][:1]], execution=MOVING)
+    assert c.target is None and c.flag is Flag.HOME

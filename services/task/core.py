@@ -190,10 +190,10 @@ class CycleConfig:
     (tests/integration/test_cell_picks.py, twice), and the partial experiment's robot got 0.1-0.2 apples
     a run under tracking and intent."""
     worker_apple_s: float = 2.0
-    """How long the worker takes to pick an apple, s. With it > 0, an arm of a strategy that sees the
-    worker (``ArmCycle.leaves_to_worker``), the worker in view, starts a pick, and keeps approaching its
-    target, only while the apples the worker has besides (on the bench, no arm's target) would keep the
-    worker busy for ``pick_s`` or more; else it leaves the target to the worker and goes home. The worker
+    """How long the worker takes to pick an apple, s. With it > 0 and the worker in view (the tick's
+    ``avoid_m``: none under detection, which ignores the worker), an arm starts a pick, and keeps
+    approaching its target, only while the apples the worker has besides (on the bench, no arm's target)
+    would keep the worker busy for ``pick_s`` or more; else it leaves the target to the worker and goes home. The worker
     leaves an apple alone while an arm is over it, so a robot pick that ends after the worker's last apple
     makes the run longer by the difference. 0: off (the arms take what they can). 2 s: on seed 8's scenes
     the runs in which the robot picked nothing took 20.3 s (tracking) and 20.9 s (intent) at the median
@@ -261,8 +261,6 @@ class ArmCycle:
     buffer_capacity: int = 3
     correction_interval_s: float = 0.0
     """At least this long between two corrective re-plans (SWITCH, AVOID, HOME)."""
-    leaves_to_worker: bool = False
-    """The strategy sees the worker: the run's last apples may be left to it (``CycleConfig.worker_apple_s``)."""
     phase: Phase = Phase.HOME
     target: Apple | None = None
     buffer_count: int = 0
@@ -512,11 +510,10 @@ class ArmCycle:
 
     def _worker_busy_s(self, apples: Sequence[Apple], taken: set[int], target_id: int) -> float:
         """How long the apples the worker has besides ``target_id`` (on the bench, no arm's target) would keep
-        it busy, s; infinite when the rule is off, the worker is not in view, or it has taken none for
-        ``worker_stall_s`` (``worker_apple_s``)."""
+        it busy, s; infinite when the rule is off, the worker is not in view (no ``avoid_m``: also under
+        detection), or it has taken none for ``worker_stall_s`` (``worker_apple_s``)."""
         c = self.config
-        if (not self.leaves_to_worker or c.worker_apple_s <= 0 or not self.avoid_m
-                or self._now_s - self._bench_changed_s >= c.worker_stall_s):
+        if c.worker_apple_s <= 0 or not self.avoid_m or self._now_s - self._bench_changed_s >= c.worker_stall_s:
             return float("inf")
         others = sum(1 for a in apples if a.object_id != target_id and a.object_id not in taken)
         return others * c.worker_apple_s

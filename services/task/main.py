@@ -44,8 +44,7 @@ class Task(Service[Config]):
         c = self.config
         self.layout = get_layout(c.layout)
         self.cycles = {arm: ArmCycle(arm, self.layout, c.cycle, len(self.layout.robot_buffers[arm]),
-                                     correction_interval_s=c.correction_interval_s,
-                                     leaves_to_worker=c.strategy != "detection") for arm in c.arms}  # fmt: skip
+                                     correction_interval_s=c.correction_interval_s) for arm in c.arms}  # fmt: skip
         self.motion = BusMotion(self.bus, self.cell, c.planner, c.robot, timeout_s=c.plan_timeout_s, layout=c.layout,
                                 watch_horizon_s=c.watch_horizon_s, watch_clearance_m=c.watch_clearance_m)  # fmt: skip
         self._lock = threading.Lock()

@@ -142,7 +142,7 @@ def test_an_occupied_target_area_switches_or_avoids_or_sends_the_arm_home():
 
 def test_avoid_evades_up_and_away_from_the_nearest_wrist_or_straight_up_when_that_is_blocked():
     for blocked in (False, True):
-        run = Run(ArmCycle("left", L))
+        run = Run(ArmCycle("left", L, config=CycleConfig(worker_apple_s=0.0)))  # both apples the arm's to take
         run.m.fail_across = blocked
         run.tick()
         assert run.c.target.object_id == 1
@@ -585,8 +585,8 @@ LEFT_APPLES = [apple(i, 0.33 + 0.04 * (i % 3), -0.02 + 0.05 * (i // 3)) for i in
 """Six apples in the left arm's area A."""
 
 
-def _sharing(leaves: bool = True, worker_apple_s: float = 2.0):
-    c = ArmCycle("left", L, config=CycleConfig(worker_apple_s=worker_apple_s, pick_s=8.0), leaves_to_worker=leaves)
+def _sharing(worker_apple_s: float = 2.0):
+    c = ArmCycle("left", L, config=CycleConfig(worker_apple_s=worker_apple_s, pick_s=8.0))
     m = ScriptedMotion()
 
     def tick(t, apples, taken=frozenset(), execution=None, avoid=WORKER):
@@ -615,11 +615,11 @@ def test_an_arm_leaves_the_run_s_last_apples_to_the_worker():
 
 
 def test_the_last_apples_are_the_robot_s_too_under_detection_without_the_worker_in_view_or_with_the_rule_off():
-    for c, m, tick in (_sharing(leaves=False), _sharing(worker_apple_s=0.0)):
-        tick(0.0, LEFT_APPLES[:1])
-        assert c.target is not None
+    c, m, tick = _sharing(worker_apple_s=0.0)
+    tick(0.0, LEFT_APPLES[:1])
+    assert c.target is not None
     c, m, tick = _sharing()
-    tick(0.0, LEFT_APPLES[:1], avoid=())
+    tick(0.0, LEFT_APPLES[:1], avoid=())  # detection passes no point of the worker, as when none is in view
     assert c.target is not None, "no worker in view: nobody to leave the apple to"
     tick(0.1, LEFT_APPLES[:1], execution=MOVING)  # the worker comes into view: the approach is given up
     assert c.target is None and c.left_to_worker == 1

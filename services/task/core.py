@@ -38,8 +38,9 @@ The run's last apples are the worker's (``CycleConfig.worker_apple_s``): under a
 worker, an arm starts a pick, and keeps approaching its target, only while the worker has enough other
 apples to keep it busy until the pick would be done; else it goes home (HOME) and the worker takes the
 apple. The worker leaves an apple alone while an arm is over it, so a pick that ends after the worker's
-last apple is time the worker spends waiting. If no apple leaves the bench for ``worker_stall_s``, the
-worker is not taking the rest, and the arms take them.
+last apple is time the worker spends waiting. The worker's time an apple is measured as it works
+(``worker_pace_n``), from the apples that leave the bench for good and were no arm's target. If the
+worker takes none for ``worker_stall_s``, it is not taking the rest, and the arms take them.
 
 The running motion is watched (``CycleConfig.watch_worker``): every tick, the next stretch of the
 trajectory the arm executes is checked against the worker as it is now (``Motion.blocked_ahead``); when
@@ -63,6 +64,9 @@ import numpy as np
 from common.layout import Layout
 from proto import ArmTask, ExecutionState, Flag, PlanFailure, Trajectory
 from services.task.strategy import Apple, choose_target, corrective_flag
+
+WORKER_TOOK_S = 1.0
+"""An apple gone from the bench this long, and no arm's target, is the worker's (``CycleConfig.worker_pace_n``), s."""
 
 Goal = tuple[str, "np.ndarray | None"]
 """What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point),
@@ -124,7 +128,8 @@ class CycleConfig:
     closed_width_m: float = 0.0
     grip_force_n: float = 20.0
     gripper_settle_s: float = 0.6
-    """Time given to the gripper to close or open before the cycle goes on."""
+    """Time given to the gripper to close or open before the cycle goes on (not to open for a grasp when it
+    opened at the last release and has been open that long since)."""
     keep_away_m: float = 0.4
     """New targets at least this far (horizontally) from the worker's hands come first; nearer ones, the
     farther the better (``strategy.choose_target``). The tracking and intent strategies pass the wrists
@@ -190,7 +195,8 @@ class CycleConfig:
     (tests/integration/test_cell_picks.py, twice), and the partial experiment's robot got 0.1-0.2 apples
     a run under tracking and intent."""
     worker_apple_s: float = 2.0
-    """How long the worker takes to pick an apple, s. With it > 0 and the worker in view (the tick's
+    """How long the worker takes to pick an apple, s, until it is measured (``worker_pace_n``). With it > 0
+    and the worker in view (the tick's
     ``avoid_m``: none under detection, which ignores the worker), an arm starts a pick, and keeps
     approaching its target, only while the apples the worker has besides (on the bench, no arm's target)
     would keep the worker busy for ``pick_s`` or more; else it leaves the target to the worker and goes home. The worker
@@ -201,9 +207,19 @@ class CycleConfig:
     pick_s: float = 8.0
     """How long a robot pick takes with nothing in its way, first GO to release, s (``worker_apple_s``):
     7.9 s at the median under detection on seed 8's scenes."""
+    worker_pace_n: int = 8
+    """The worker's time an apple is measured as it works: the mean of the last this many intervals between
+    two apples leaving the bench that no arm had as its target (none across a press of the reset button),
+    with ``worker_apple_s`` counted as two intervals more (all there is at first); 0: ``worker_apple_s``
+    fixed. Workers differ: on seed 8's scenes the runs in which the robot
+    picked nothing took 14-39 s for 10 apples, and with the time of the quickest for all, the arms of a
+    slow worker's cell stood at home for most of each run's second half."""
     worker_stall_s: float = 5.0
-    """No apple has left the bench for this long: the worker is not taking the ones left (out of its reach,
-    or kept off by the robot's arms), and the arms take them after all, s (``worker_apple_s``)."""
+    """The worker has taken no apple for this long (since the last it took, or the run's start): it is not
+    taking the ones left (out of its reach, or kept off by the robot's arms), and the arms take them after
+    all, s (``worker_apple_s``). Timed from apples gone for good (``WORKER_TOOK_S``): timed from any change
+    in their number, the detector's misses restarted it (on seed 8, participant 3's last apple lay 26 s
+    on the bench in one run, the arms leaving it to the worker, which did not take it)."""
 
 
 @dataclass
@@ -272,6 +288,8 @@ class ArmCycle:
     reason: str = ""
     _failures: dict[int, int] = field(default_factory=dict)
     _gripper_step: str = ""
+    _opened_s: float | None = None
+    """When the gripper was last told to open, s (None: told to close since, or never told)."""
     _after_avoid: bool = False
     _pending_line: float = 0.0
     _corrected_at_s: float = -1e9
@@ -289,9 +307,16 @@ class ArmCycle:
     """Holding for the worker since then (the trajectory sent last is a hold)."""
     _blocked_until: dict[int, float] = field(default_factory=dict)
     """Targets the worker's body blocked, and until when they are not taken again, s."""
-    _bench_n: int = -1
-    _bench_changed_s: float = 0.0
-    """How many apples were on the bench, and when that number last changed, s (``worker_stall_s``)."""
+    _stall_from_s: float | None = None
+    """Since when the worker has taken no apple, s: when the last it took went (``_time_worker``), or the
+    first tick after a reset (None until then; ``worker_stall_s``)."""
+    _bench_ids: frozenset[int] = frozenset()
+    _bench_gone_s: dict[int, float] = field(default_factory=dict)
+    """Apples gone from the bench, no arm's target, not yet counted as the worker's: since when, s."""
+    _worker_took_s: float | None = None
+    """When the worker last took an apple in this run, s (None: none yet since the last reset)."""
+    _worker_intervals: list[float] = field(default_factory=list)
+    """The last ``worker_pace_n`` intervals between the worker's apples, s."""
     _now_s: float = 0.0
     _seen: tuple = ((), frozenset(), frozenset())
     """This tick's apples, occupied areas and apples the other arm has taken."""
@@ -321,6 +346,8 @@ class ArmCycle:
     def reset(self) -> None:
         """The reset button: the buffers are empty again."""
         self.buffer_count = 0
+        self._worker_took_s = self._stall_from_s = None  # no interval across a press of the button
+        self._bench_gone_s.clear()
         if self.phase == Phase.BUFFER_FULL:
             self.phase = Phase.HOME
         self._failures.clear()
@@ -353,6 +380,15 @@ class ArmCycle:
         actions.append(Action(gripper=(width_m, self.config.grip_force_n)))
         self._gripper_step = what
         self.wait_until_s = now_s + self.config.gripper_settle_s
+        self._opened_s = now_s if width_m >= self.config.open_width_m else None
+
+    def _open_now(self, now_s: float, actions: list[Action]) -> None:
+        """Open the gripper for a grasp (``open_for_grasp``), at once when it was opened (the release after the
+        last pick) and has had its settling time since."""
+        if self._opened_s is not None and now_s - self._opened_s >= self.config.gripper_settle_s:
+            self._gripper_step, self.wait_until_s = "open_for_grasp", now_s
+        else:
+            self._gripper(self.config.open_width_m, "open_for_grasp", now_s, actions)
 
     def _choose(self, apples: Sequence[Apple], occupied: set[str], taken: set[int],
                 excluded: Set[int] = frozenset()) -> Apple | None:  # fmt: skip
@@ -390,8 +426,7 @@ class ArmCycle:
         self.avoid_m = tuple(avoid_m)
         self._now_s = now_s
         self._seen = (apples, occupied, taken)
-        if len(apples) != self._bench_n:
-            self._bench_n, self._bench_changed_s = len(apples), now_s
+        self._time_worker(now_s, apples, taken)
         self._refine_target(apples)
         if self._target_gone(now_s, apples, view):
             gone = self.target.object_id
@@ -508,15 +543,46 @@ class ArmCycle:
         self.reason = f"the gripper's area {view.arm_area} is occupied: up from the descent"
         return True
 
+    def _time_worker(self, now_s: float, apples: Sequence[Apple], taken: set[int]) -> None:
+        """Note the apples the worker took (``worker_pace_n``): those gone from the bench, no arm's target, and
+        still gone ``WORKER_TOOK_S`` later (the detector misses an apple now and then, and hands hide them),
+        each timed from when it went."""
+        ids = frozenset(a.object_id for a in apples)
+        before, self._bench_ids = self._bench_ids, ids
+        # The arm's own target leaves the bench in its fingers only after the grasp.
+        mine = set() if self.target is None or self.phase < Phase.RETREAT else {self.target.object_id}
+        for i in before - ids - taken - mine:
+            self._bench_gone_s.setdefault(i, now_s)
+        if self._stall_from_s is None:
+            self._stall_from_s = now_s
+        for i in ids:
+            self._bench_gone_s.pop(i, None)
+        for i, gone_s in sorted(self._bench_gone_s.items(), key=lambda kv: kv[1]):
+            if now_s - gone_s < WORKER_TOOK_S:
+                break
+            del self._bench_gone_s[i]
+            if self._worker_took_s is not None and gone_s > self._worker_took_s:
+                self._worker_intervals.append(gone_s - self._worker_took_s)
+                del self._worker_intervals[:-max(1, self.config.worker_pace_n)]
+            self._worker_took_s = self._stall_from_s = gone_s
+
+    def worker_apple_s(self) -> float:
+        """The worker's time an apple, s: measured (``CycleConfig.worker_pace_n``), else the configured one."""
+        c = self.config
+        if c.worker_pace_n <= 0 or not self._worker_intervals:
+            return c.worker_apple_s
+        return (2.0 * c.worker_apple_s + sum(self._worker_intervals)) / (2.0 + len(self._worker_intervals))
+
     def _worker_busy_s(self, apples: Sequence[Apple], taken: set[int], target_id: int) -> float:
         """How long the apples the worker has besides ``target_id`` (on the bench, no arm's target) would keep
         it busy, s; infinite when the rule is off, the worker is not in view (no ``avoid_m``: also under
         detection), or it has taken none for ``worker_stall_s`` (``worker_apple_s``)."""
         c = self.config
-        if c.worker_apple_s <= 0 or not self.avoid_m or self._now_s - self._bench_changed_s >= c.worker_stall_s:
+        stalled = self._stall_from_s is not None and self._now_s - self._stall_from_s >= c.worker_stall_s
+        if c.worker_apple_s <= 0 or not self.avoid_m or stalled:
             return float("inf")
         others = sum(1 for a in apples if a.object_id != target_id and a.object_id not in taken)
-        return others * c.worker_apple_s
+        return others * self.worker_apple_s()
 
     def _leave_target(self, apples: Sequence[Apple], taken: set[int], motion: Motion, actions: list[Action]) -> bool:
         """On the way to a target (phase 0), the worker running out of other apples before the pick would be
@@ -586,7 +652,7 @@ class ArmCycle:
         self._homing_away = False
         if self.phase == Phase.APPROACH and self.target is not None and not self._after_avoid:
             self.phase = Phase.DESCEND
-            self._gripper(c.open_width_m, "open_for_grasp", now_s, actions)
+            self._open_now(now_s, actions)
         elif self.phase == Phase.DESCEND:
             self._gripper(c.closed_width_m, "close", now_s, actions)
         elif self.phase == Phase.RETREAT:

@@ -4,6 +4,7 @@ strategy's corrective flags while an arm approaches."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common.layout import PICKING_V1 as L
 from proto import ExecutionState, Flag, Header, Trajectory
@@ -91,6 +92,22 @@ def test_a_full_pick_goes_through_phases_0_to_5_and_fills_the_buffer():
     assert run.m.calls[1][2] == -0.12 and run.m.calls[2][2] == 0.12  # down to it, back up
     buffer0 = np.asarray(L.robot_buffers["left"][0]) + [0, 0, 0.12]
     assert np.allclose(run.m.calls[3][2], buffer0, atol=1e-3)
+
+
+def test_a_gripper_open_since_the_last_release_goes_down_to_the_next_apple_at_once():
+    """The first grasp opens the gripper and waits ``gripper_settle_s``; the second goes on down, the
+    gripper open since the release."""
+    run = Run(ArmCycle("left", L))
+    grips = []
+    for _ in range(30):
+        phase = run.c.phase
+        grips += [(int(phase), a.gripper[0]) for a in run.tick(holding_width=0.07) if a.gripper is not None]
+        if run.c.picks_done == 2:
+            break
+    assert run.c.picks_done == 2
+    open_w = CycleConfig().open_width_m
+    # Open on arrival over the first apple, close on it, open at its release, close on the second, open.
+    assert [(p, w == open_w) for p, w in grips] == [(0, True), (1, False), (4, True), (1, False), (4, True)]
 
 
 def test_a_failed_grasp_check_opens_the_gripper_and_starts_again_at_phase_0():
@@ -635,6 +652,85 @@ def test_apples_the_worker_does_not_take_are_the_robot_s_after_all():
     assert c.target is None
     tick(5.0, LEFT_APPLES[:3])
     assert c.target is not None and m.calls[-1][0] == "to_point"
-    # One leaves the bench (the worker is at work again): the rule holds again, and the approach is given up.
-    tick(5.1, [c.target, *[a for a in LEFT_APPLES[:3] if a.object_id != c.target.object_id][:1]], execution=MOVING)
+    # One leaves the bench (the worker is at work again): gone for ``WORKER_TOOK_S``, it is the worker's, the
+    # rule holds again, and the approach is given up.
+    rest = [c.target, *[a for a in LEFT_APPLES[:3] if a.object_id != c.target.object_id][:1]]
+    tick(5.1, rest, execution=MOVING)
+    assert c.target is not None
+    tick(6.1, rest, execution=MOVING)
     assert c.target is None and c.flag is Flag.HOME
+
+
+def test_the_detector_missing_an_apple_now_and_then_does_not_keep_the_last_apples_on_the_bench():
+    """The stall is timed from the worker's last apple: an apple the detector misses for a tick and sees
+    again is none (timed from changes in the apples' number, the arms waited on while the worker took
+    nothing)."""
+    c, m, tick = _sharing()
+    for t in np.arange(0.0, 5.0, 0.1):
+        tick(float(t), LEFT_APPLES[:3] if int(round(t * 10)) % 10 else LEFT_APPLES[:2])  # one missed a tick a second
+        assert c.target is None
+    tick(5.0, LEFT_APPLES[:3])
+    assert c.target is not None
+
+
+
+EIGHT = [apple(i, 0.30 + 0.05 * (i % 4), -0.06 + 0.08 * (i // 4)) for i in range(8)]
+"""Eight apples in the left arm's area A."""
+
+
+def _timed(pace_n: int, took_s: float, until_s: float | None = None):
+    """A cycle ticking at 2 Hz that sees the worker take four of ``EIGHT`` (none an arm's target), at
+    ``took_s``, 2 ``took_s``, .., while the arm's areas are occupied; returns it, its motion and the apples
+    left (one to take and three others) and the time of the last tick."""
+    c = ArmCycle("left", L, config=CycleConfig(worker_apple_s=2.0, pick_s=10.0, worker_pace_n=pace_n))
+    m = ScriptedMotion()
+    t = 0.0
+    until_s = 4 * took_s + 1.5 if until_s is None else until_s
+    while t <= until_s:
+        c.tick(t, ArmView(), EIGHT[min(4, int(t / took_s + 1e-9)):], {"A", "BL"}, set(), m, avoid_m=WORKER)
+        t += 0.5
+    assert c.target is None and m.calls == []
+    return c, m, EIGHT[4:], t
+
+
+def test_the_worker_s_time_an_apple_is_measured_as_it_works():
+    """A worker taking an apple every 5 s: 3 intervals (from the first apple it took) with the configured
+    2 s as two more make 3.8 s an apple, and 3 other apples (11.4 s) outlast a pick of 10 s; at the
+    configured 2 s (6 s) they do not."""
+    c, m, left, t = _timed(8, 5.0)
+    assert c._worker_intervals == pytest.approx([5.0, 5.0, 5.0])
+    assert c.worker_apple_s() == pytest.approx((2 * 2.0 + 3 * 5.0) / 5)
+    c.tick(t, ArmView(), left, set(), set(), m, avoid_m=WORKER)
+    assert c.target is not None and m.calls[-1][0] == "to_point"
+    c, m, left, t = _timed(0, 5.0)
+    assert c.worker_apple_s() == 2.0
+    c.tick(t, ArmView(), left, set(), set(), m, avoid_m=WORKER)
+    assert c.target is None and m.calls == []
+    # Only the last ``worker_pace_n`` intervals count.
+    c, m, left, t = _timed(2, 5.0)
+    assert c._worker_intervals == pytest.approx([5.0, 5.0])
+    # An apple is the worker's once it has been gone ``WORKER_TOOK_S``: the last one, gone at 20 s, is not
+    # counted at 20.5 s.
+    c, m, left, t = _timed(8, 5.0, until_s=20.5)
+    assert c._worker_intervals == pytest.approx([5.0, 5.0])
+
+
+def test_what_is_not_the_worker_s_apple_is_not_timed():
+    """An apple the detector misses for a moment, the other arm's target, and intervals across a press of
+    the reset button are not the worker's time."""
+    c, m, left, t = _timed(8, 1.0)
+    assert c._worker_intervals == pytest.approx([1.0, 1.0, 1.0])
+    for dt, apples in ((0.0, left[1:]), (0.5, left[1:]), (1.0, left)):  # missed for 0.5 s... then seen again
+        c.tick(t + dt, ArmView(), apples, {"A", "BL"}, set(), m, avoid_m=WORKER)
+    # The other arm's target leaves the bench.
+    for dt in (1.5, 2.0, 2.5, 3.0):
+        c.tick(t + dt, ArmView(), left[1:], {"A", "BL"}, {left[0].object_id}, m, avoid_m=WORKER)
+    assert c._worker_intervals == pytest.approx([1.0, 1.0, 1.0])
+    # The reset button: the next apple the worker takes starts the intervals again.
+    c.reset()
+    for dt in (3.5, 4.0, 4.5, 5.0, 5.5, 6.0):
+        c.tick(t + dt, ArmView(), left[2:] if dt >= 4.0 else left[1:], {"A", "BL"}, set(), m, avoid_m=WORKER)
+    assert c._worker_intervals == pytest.approx([1.0, 1.0, 1.0])
+    for dt in (6.5, 7.0, 7.5, 8.0):
+        c.tick(t + dt, ArmView(), left[3:] if dt >= 7.0 else left[2:], {"A", "BL"}, set(), m, avoid_m=WORKER)
+    assert c._worker_intervals == pytest.approx([1.0, 1.0, 1.0, 3.0])

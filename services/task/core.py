@@ -211,9 +211,9 @@ class CycleConfig:
     """The worker's time an apple is measured as it works: the mean of the last this many intervals between
     two apples leaving the bench that no arm had as its target (none across a press of the reset button),
     with ``worker_apple_s`` counted as two intervals more (all there is at first); 0: ``worker_apple_s``
-    fixed. Workers differ: on seed 8's scenes the runs in which the robot
-    picked nothing took 14-39 s for 10 apples, and with the time of the quickest for all, the arms of a
-    slow worker's cell stood at home for most of each run's second half."""
+    fixed. Workers differ: seed 8's 16 participants measured 1.7-3.0 s an apple, the fixed 2 s being the
+    quickest's. On their scenes under intent it changed neither the robot's apples (0.27 a run against
+    0.23) nor the cycle median beyond the noise of 64 runs."""
     worker_stall_s: float = 5.0
     """The worker has taken no apple for this long (since the last it took, or the run's start): it is not
     taking the ones left (out of its reach, or kept off by the robot's arms), and the arms take them after
@@ -565,6 +565,11 @@ class ArmCycle:
                 self._worker_intervals.append(gone_s - self._worker_took_s)
                 del self._worker_intervals[:-max(1, self.config.worker_pace_n)]
             self._worker_took_s = self._stall_from_s = gone_s
+
+    @property
+    def worker_intervals(self) -> int:
+        """How many intervals between the worker's apples ``worker_apple_s`` is measured from."""
+        return len(self._worker_intervals)
 
     def worker_apple_s(self) -> float:
         """The worker's time an apple, s: measured (``CycleConfig.worker_pace_n``), else the configured one."""

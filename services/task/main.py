@@ -101,7 +101,7 @@ class Task(Service[Config]):
             self.log.info("approaches given up to leave the apple to the worker: %d", left)
         if self.config.strategy != "detection":
             self.log.info("the worker's time an apple, as measured: %s", ", ".join(
-                f"{arm} {c.worker_apple_s():.2f} s ({len(c._worker_intervals)} intervals)" for arm, c in self.cycles.items()))
+                f"{arm} {c.worker_apple_s():.2f} s ({c.worker_intervals} intervals)" for arm, c in self.cycles.items()))
         if self.occupancy.decisions and self.config.strategy != "detection":
             self.log.info("%s", self.occupancy.summary(self.config.occupied_hold_s))
         if self._decide_s:

@@ -67,6 +67,8 @@ from services.task.strategy import Apple, choose_target, corrective_flag
 
 WORKER_TOOK_S = 1.0
 """An apple gone from the bench this long, and no arm's target, is the worker's (``CycleConfig.worker_pace_n``), s."""
+PACE_PRIOR_INTERVALS = 2.0
+"""How many intervals ``CycleConfig.worker_apple_s`` counts as in the worker's measured time an apple."""
 
 Goal = tuple[str, "np.ndarray | None"]
 """What a motion goes to: ("point", the gripper's point), ("home", None) or ("line", its end point),
@@ -196,12 +198,11 @@ class CycleConfig:
     a run under tracking and intent."""
     worker_apple_s: float = 2.0
     """How long the worker takes to pick an apple, s, until it is measured (``worker_pace_n``). With it > 0
-    and the worker in view (the tick's
-    ``avoid_m``: none under detection, which ignores the worker), an arm starts a pick, and keeps
-    approaching its target, only while the apples the worker has besides (on the bench, no arm's target)
-    would keep the worker busy for ``pick_s`` or more; else it leaves the target to the worker and goes home. The worker
-    leaves an apple alone while an arm is over it, so a robot pick that ends after the worker's last apple
-    makes the run longer by the difference. 0: off (the arms take what they can). 2 s: on seed 8's scenes
+    and the worker in view (the tick's ``avoid_m``: none under detection, which ignores the worker), an
+    arm starts a pick, and keeps approaching its target, only while the apples the worker has besides (on
+    the bench, no arm's target) would keep the worker busy for ``pick_s`` or more; else it leaves the
+    target to the worker and goes home. The worker leaves an apple alone while an arm is over it, so a
+    robot pick that ends after the worker's last apple makes the run longer by the difference. 0: off (the arms take what they can). 2 s: on seed 8's scenes
     the runs in which the robot picked nothing took 20.3 s (tracking) and 20.9 s (intent) at the median
     for 10 apples."""
     pick_s: float = 8.0
@@ -576,7 +577,8 @@ class ArmCycle:
         c = self.config
         if c.worker_pace_n <= 0 or not self._worker_intervals:
             return c.worker_apple_s
-        return (2.0 * c.worker_apple_s + sum(self._worker_intervals)) / (2.0 + len(self._worker_intervals))
+        k = PACE_PRIOR_INTERVALS
+        return (k * c.worker_apple_s + sum(self._worker_intervals)) / (k + len(self._worker_intervals))
 
     def _worker_busy_s(self, apples: Sequence[Apple], taken: set[int], target_id: int) -> float:
         """How long the apples the worker has besides ``target_id`` (on the bench, no arm's target) would keep

@@ -102,8 +102,8 @@ class Task(Service[Config]):
         if self.config.strategy != "detection":
             self.log.info("the worker's time an apple, as measured: %s", ", ".join(
                 f"{arm} {c.worker_apple_s():.2f} s ({c.worker_intervals} intervals)" for arm, c in self.cycles.items()))
-        if self.occupancy.decisions and self.config.strategy != "detection":
-            self.log.info("%s", self.occupancy.summary(self.config.occupied_hold_s))
+            if self.occupancy.decisions:
+                self.log.info("%s", self.occupancy.summary(self.config.occupied_hold_s))
         if self._decide_s:
             d = np.asarray(self._decide_s) * 1e3
             self.log.info("decisions took %.0f / %.0f / %.0f ms (p50 / p99 / max of the last %d)",

@@ -673,7 +673,6 @@ def test_the_detector_missing_an_apple_now_and_then_does_not_keep_the_last_apple
     assert c.target is not None
 
 
-
 EIGHT = [apple(i, 0.30 + 0.05 * (i % 4), -0.06 + 0.08 * (i // 4)) for i in range(8)]
 """Eight apples in the left arm's area A."""
 

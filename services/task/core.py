@@ -202,9 +202,9 @@ class CycleConfig:
     arm starts a pick, and keeps approaching its target, only while the apples the worker has besides (on
     the bench, no arm's target) would keep the worker busy for ``pick_s`` or more; else it leaves the
     target to the worker and goes home. The worker leaves an apple alone while an arm is over it, so a
-    robot pick that ends after the worker's last apple makes the run longer by the difference. 0: off (the arms take what they can). 2 s: on seed 8's scenes
-    the runs in which the robot picked nothing took 20.3 s (tracking) and 20.9 s (intent) at the median
-    for 10 apples."""
+    robot pick that ends after the worker's last apple makes the run longer by the difference. 0: off (the
+    arms take what they can). 2 s: on seed 8's scenes the runs in which the robot picked nothing took
+    20.3 s (tracking) and 20.9 s (intent) at the median for 10 apples."""
     pick_s: float = 8.0
     """How long a robot pick takes with nothing in its way, first GO to release, s (``worker_apple_s``):
     7.9 s at the median under detection on seed 8's scenes."""

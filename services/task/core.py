@@ -92,6 +92,9 @@ class Plan:
 
     trajectory: Trajectory | None
     reason: str = ""
+    answered: bool = True
+    """False when no planner answered in time (none is running yet, or it is restarting): the goal is not
+    at fault, and a pick that fails so does not count towards ``CycleConfig.max_plan_failures``."""
 
 
 class Motion(Protocol):
@@ -413,9 +416,10 @@ class ArmCycle:
             self.target = None
             return
         above = target.centre_m + np.array([0.0, 0.0, self.config.approach_height_m])
-        if self._send(motion.to_point(self.arm, above), Phase.APPROACH, actions, ("point", above)):
+        plan = motion.to_point(self.arm, above)
+        if self._send(plan, Phase.APPROACH, actions, ("point", above)):
             self.target, self._aim = target, None  # its detections are averaged afresh (``_refine_target``)
-        else:
+        elif plan.answered:
             self._failures[target.object_id] = self._failures.get(target.object_id, 0) + 1
 
     # --- the tick
@@ -808,7 +812,7 @@ class ArmCycle:
             return
         # No way on: the motion is given up as a failed plan is (the gripper opens, the pick starts again).
         self._held_since_s = None
-        if self.target is not None:
+        if self.target is not None and plan.answered:
             self._failures[self.target.object_id] = self._failures.get(self.target.object_id, 0) + 1
         self.target = None
         self._gripper(self.config.open_width_m, "failed", now_s, actions)

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 import msgspec
 import numpy as np
 
-from common.bus import Bus, BusError
+from common.bus import Bus, BusError, BusTimeout
 from common.layout import Layout
 from proto import Header, JointState, Pose, Shape, ShapeKind, Trajectory, TrajectoryPoint, topics
 from proto.planning import DOWN_XYZW, IkMode, PathCheckReply, PathCheckRequest, PlanKind, PlanReply, PlanRequest
@@ -136,7 +136,7 @@ class BusMotion:
                 reply = self.bus.request(self.key, around, PlanReply, timeout_s=self.timeout_s)
             except BusError as exc:  # no planner to answer (it may be starting): asking again would not help
                 self.failures += 1
-                return Plan(None, f"planner: {exc}")
+                return Plan(None, f"planner: {exc}", answered=not isinstance(exc, BusTimeout))
             if reply.success:
                 self.detours_planned += 1
                 return Plan(join_segments(reply))
@@ -148,9 +148,9 @@ class BusMotion:
     def _ask(self, req: PlanRequest) -> Plan:
         try:
             reply = self.bus.request(self.key, req, PlanReply, timeout_s=self.timeout_s)
-        except BusError as exc:  # BusTimeout too
+        except BusError as exc:  # an error reply; or none (BusTimeout): no planner up, or it is restarting
             self.failures += 1
-            return Plan(None, f"planner: {exc}")
+            return Plan(None, f"planner: {exc}", answered=not isinstance(exc, BusTimeout))
         if not reply.success:
             self.failures += 1
             return Plan(None, f"{reply.failure}: {reply.reason}")

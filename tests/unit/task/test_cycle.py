@@ -22,12 +22,17 @@ class ScriptedMotion:
         self.calls: list[tuple] = []
         self.fail_to_point = False
         self.fail_across = False
+        self.unanswered = False
+        """No planner answers (``Plan.answered``): none is up yet, or it is restarting."""
 
     def _plan(self, *call) -> Plan:
         self.calls.append(call)
         return Plan(Trajectory(header=Header(), arm=call[1], planner=call[0]))
 
     def to_point(self, arm, point_m):
+        if self.unanswered:
+            self.calls.append(("to_point", arm, tuple(point_m)))
+            return Plan(None, "planner: no reply within 2.0 s", answered=False)
         if self.fail_to_point:
             self.calls.append(("to_point", arm, tuple(point_m)))
             return Plan(None, "unreachable")
@@ -247,6 +252,20 @@ def test_a_target_the_planner_cannot_reach_is_given_up_after_a_few_tries():
         run.tick(apples=APPLES[:1])
     assert "unreachable" in run.c.reason and run.c.target is None
     assert sum(c[0] == "to_point" for c in run.m.calls) == CycleConfig().max_plan_failures
+
+
+def test_a_planner_that_does_not_answer_yet_costs_the_targets_nothing():
+    """A planner not up yet (or restarting) is no reason to give an apple up: the arm waits at home and
+    takes the first apple once the planner answers, however long it took."""
+    run = Run(ArmCycle("left", L))
+    run.m.unanswered = True
+    for _ in range(5 * CycleConfig().max_plan_failures):
+        run.tick(apples=APPLES[:1])
+        assert run.c.phase == Phase.HOME and run.c.target is None
+    run.m.unanswered = False
+    assert "no reply" in run.c.reason
+    run.tick(apples=APPLES[:1], finish=False)
+    assert run.c.phase == Phase.APPROACH and run.c.target.object_id == 1
 
 
 def test_a_refused_trajectory_gives_the_pick_up_and_starts_again():

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import logging
 import os
@@ -44,7 +45,7 @@ from typing import Any
 from common.signals import StopSignal
 from services.experiment.kpi import RunResult
 from services.experiment.report import box_plots, markdown, pool, summarise, with_defaults
-from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, run_session
+from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, provenance, run_session
 from services.perception.config import DETECTORS
 
 QUICK = {"participants": (0,), "runs": 1, "max_run_s": 90.0}
@@ -209,6 +210,7 @@ def cmd_picking(args: argparse.Namespace) -> int:
         print("hrcell experiment: --report-only reports what is there; --fresh would discard it", file=sys.stderr)
         return 2
     results = _load(folder, settings, args.fresh)
+    ran_with = {} if args.report_only else provenance(settings)  # each new run records them
     sessions = [(p, s) for p in settings.participants for s in settings.strategies]
     results = _kept(results, settings, sessions)
     todo = [(p, s) for p, s in sessions if _complete(results, settings, s, p) is None]
@@ -234,6 +236,7 @@ def cmd_picking(args: argparse.Namespace) -> int:
     lock = threading.Lock()  # results, results.jsonl, failures
 
     def on_run(r: RunResult) -> None:
+        r = dataclasses.replace(r, **ran_with)
         with lock:
             with results_path.open("a") as f:
                 f.write(json.dumps(r.to_json()) + "\n")

@@ -61,6 +61,12 @@ class RunResult:
     collision_phases: dict[str, int] = field(default_factory=dict)
     """Collisions by the phase (``proto.task.PHASES``) the arm touched was in at their first contact, by the
     task's status then ("unknown" before the task's first status)."""
+    commit: str = ""
+    """The code's git commit the run ran at, ``+dirty`` after it when tracked files differed from it (empty:
+    not recorded, as in runs before it was, or outside a git checkout)."""
+    intent_model: str = ""
+    """The intent model the cell ran: the first 12 hex digits of the sha256 of its networks and normaliser
+    (empty: not recorded, or no intent service)."""
 
     def to_json(self) -> dict:
         return asdict(self)

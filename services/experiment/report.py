@@ -14,7 +14,12 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
   safety stops; with the safety service on, the cell stops before most contacts);
 - unfinished runs (cut off at ``max_run_s``) are counted and kept, their cycle time the time they ran;
 - ``collision_parts`` and ``collisions_after_correction`` per strategy: where its collisions come from
-  (``kpi``: the worker's body part, and whether the arm had just made a corrective motion).
+  (``kpi``: the worker's body part, and whether the arm had just made a corrective motion);
+- ``power_vs_X``: how often an experiment of this many runs would show the target's cut against X with
+  p < 0.05 if the cut were real (``_power``: X's runs drawn again, each collision avoided at that rate),
+  so that a p-value above 0.05 can be read as "no cut" or as "too few collisions to tell";
+- ``provenance``: how many runs ran at each commit of the code and with each intent model
+  (``RunResult.commit``, ``intent_model``; runs from before they were recorded count as ``unrecorded``).
 
 ``pool`` reports several experiments of one cell as one (``hrcell experiment pool``): the same summary over
 all their runs, with each experiment's own reductions and p-values beside it in ``pooled_from``, and the same
@@ -32,6 +37,8 @@ import numpy as np
 from services.experiment.kpi import CLOSE_CALL_M, RunResult
 
 TARGETS = {"reduction_vs_tracking_min": 0.38, "reduction_vs_detection_min": 0.70, "p_value_max": 0.05}
+UNRECORDED = "unrecorded"
+"""``provenance``'s name for runs that did not record their commit or intent model (older runs)."""
 
 
 def _ranksum(a: list[float], b: list[float]) -> float | None:
@@ -74,6 +81,29 @@ def _reduction_interval(ours: list[float], theirs: list[float], *, level: float 
         return None
     lo, hi = np.quantile(1.0 - a[defined] / b[defined], [(1 - level) / 2, (1 + level) / 2])
     return [float(lo), float(hi)]
+
+
+POWER_DRAWS = 1000
+
+
+def _power(theirs: list[float], cut: float, runs: int, *, p_max: float = TARGETS["p_value_max"],
+           draws: int = POWER_DRAWS, seed: int = 0) -> float | None:
+    """How often an experiment of ``runs`` runs a strategy would show a true ``cut`` in collisions against
+    ``theirs`` with p < ``p_max`` (``_ranksum``), when their runs are as these were: both sides drawn
+    with replacement from ``theirs`` (so that runs keep their spread: collisions come in strings), ours
+    with each collision avoided at random with probability ``cut``. None when ``theirs`` had no collision."""
+    if not theirs or sum(theirs) == 0 or runs < 1:
+        return None
+    from scipy.stats import mannwhitneyu
+
+    rng = np.random.default_rng(seed)
+    base = np.asarray(theirs, int)
+    a = rng.binomial(base[rng.integers(len(base), size=(draws, runs))], 1.0 - cut)
+    b = base[rng.integers(len(base), size=(draws, runs))]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = mannwhitneyu(a, b, axis=1, alternative="two-sided", method="asymptotic", use_continuity=False).pvalue
+    shown = (np.nan_to_num(p, nan=1.0) < p_max) & (a.mean(axis=1) < b.mean(axis=1))
+    return float(shown.mean())
 
 
 def with_defaults(settings: dict) -> dict:
@@ -126,13 +156,33 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
             _reduction([r.close_calls for r in intent], [r.close_calls for r in theirs]) if near_ok else None)
         out["close_calls"][f"p_value_vs_{other}"] = (
             _ranksum([r.close_calls for r in intent], [r.close_calls for r in theirs]) if near_ok else None)
+        target = TARGETS[f"reduction_vs_{other}_min"]
+        out[f"power_vs_{other}"] = {"reduction": target, "runs": len(intent),
+                                    "power": _power([r.collisions for r in theirs], target, len(intent)) if ok else None}
     if intent and by.get("detection"):
         out["intent_cycle_time_not_longer_than_detection"] = (
             strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
     out["targets"] = TARGETS
+    out["provenance"] = {
+        "commits": dict(Counter(r.commit or UNRECORDED for r in results).most_common()),
+        "intent_models": dict(Counter(r.intent_model or UNRECORDED for r in results).most_common()),
+    }
     if wall_s is not None:
         out["wall_s"] = wall_s
     return out
+
+
+def _provenance_line(summary: dict) -> list[str]:
+    """What the runs ran with: the code's commits and the intent models, with how many runs each."""
+    prov = summary.get("provenance")
+    if not prov or not prov.get("commits"):
+        return []
+
+    def each(counts: dict[str, int]) -> str:
+        return ", ".join(f"`{k}` ({n} runs)" if k != UNRECORDED else f"not recorded ({n} runs)" for k, n in counts.items())
+
+    return ["", f"Code (the commit each run ran at): {each(prov['commits'])}. Intent model (the sha256 of its networks "
+            f"and normaliser, `services.experiment.runner.model_digest`): {each(prov['intent_models'])}."]
 
 
 POOL_KEYS = ("deploy", "strategies", "perception", "safety", "max_run_s", "lockstep_period_s")
@@ -357,6 +407,13 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
                        for o in ("tracking", "detection") if near.get(f"reduction_vs_{o}") is not None)  # fmt: skip
         lines += ["", f"Close calls (an arm within {100 * CLOSE_CALL_M:.0f} cm of the worker by the safety service's "
                   f"distance; episodes as collisions) a run: {per}; intent's reduction {vs}."]  # fmt: skip
+    power = [(o, summary.get(f"power_vs_{o}") or {}) for o in ("tracking", "detection")]
+    if any(pw.get("power") is not None for _, pw in power):
+        each = "; ".join(f"a {100 * pw['reduction']:.0f}% cut against {o}, {100 * pw['power']:.0f}% of the time"
+                         for o, pw in power if pw.get("power") is not None)  # fmt: skip
+        lines += ["", f"Power: an experiment of {power[0][1]['runs']} intent runs shows {each}, with p < "
+                  f"{summary['targets']['p_value_max']}, where the cut is real: its runs drawn from the other "
+                  f"strategy's runs with each collision avoided at that rate ({POWER_DRAWS} draws)."]  # fmt: skip
     if "by_scene" in summary:
         lines += ["", *_scene_lines(summary["by_scene"])]
     t = summary["targets"]
@@ -373,6 +430,7 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
     lines += _origins(summary)
     for key, path in plots.items():
         lines.append(f"![{key}]({Path(path).name})")
+    lines += _provenance_line(summary)
     if summary.get("sessions_done", 0) < summary.get("sessions_planned", 0):
         lines += ["", f"**Partial**: {summary['sessions_done']} of {summary['sessions_planned']} sessions (a participant "
                   "with a strategy) are done; `hrcell experiment picking` with the same settings and folder resumes."]

@@ -21,8 +21,10 @@ folder.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
+import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -36,6 +38,7 @@ from common.stepclock import StepClock
 from common.supervisor import Supervisor
 from proto import Flag, Skeleton, topics
 from services.experiment.kpi import RunResult, Session
+from services.intent.config import SHIPPED_MODEL_DIR
 from services.perception.config import DETECTORS, NEEDS
 from services.task.config import Config as TaskConfig
 from services.task.strategy import likely_areas
@@ -122,6 +125,48 @@ class Settings:
             f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant, first_run)}",
             f"task.strategy={strategy}", f"perception.detector={self.perception}",
         ] + (["safety.separation.enabled=false", "safety.force.enabled=false"] if self.safety == "contact" else [])  # fmt: skip
+
+
+MODEL_FILES = ("left.onnx", "right.onnx", "normaliser.json")
+"""What of an intent model folder decides its predictions (``model.json`` only describes how it was made)."""
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def code_commit(root: Path = REPO_ROOT) -> str:
+    """The git commit of the code at ``root``, ``+dirty`` after it when tracked files differ from it; empty
+    outside a git checkout (or without git)."""
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return ""
+        changed = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                 capture_output=True, text=True, timeout=10)  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return head.stdout.strip() + ("+dirty" if changed.returncode != 0 or changed.stdout.strip() else "")
+
+
+def model_digest(model_dir: str | Path) -> str:
+    """The first 12 hex digits of the sha256 of an intent model's ``MODEL_FILES``, in that order (each
+    file's name and length before its bytes); empty when one is missing."""
+    h = hashlib.sha256()
+    for name in MODEL_FILES:
+        path = Path(model_dir) / name
+        if not path.is_file():
+            return ""
+        data = path.read_bytes()
+        h.update(f"{name}\0{len(data)}\0".encode())
+        h.update(data)
+    return h.hexdigest()[:12]
+
+
+def provenance(settings: Settings) -> dict[str, str]:
+    """What the runs run with beyond their settings, for each ``RunResult``: the code's commit and the intent
+    model of the deploy file's intent service (``code_commit``, ``model_digest``)."""
+    d = load_deployment(settings.deploy)
+    intent = next((s for s in d.services if s.name == "intent"), None)
+    model = "" if intent is None else model_digest(intent.config.get("model_dir", SHIPPED_MODEL_DIR))
+    return {"commit": code_commit(), "intent_model": model}
 
 
 class SessionError(RuntimeError):

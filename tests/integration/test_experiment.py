@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from services.experiment.runner import code_commit, model_digest
+from services.intent.config import SHIPPED_MODEL_DIR
+
 pytestmark = pytest.mark.timeout(600)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -51,6 +54,10 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     assert len(cells) == 3 and all(json.loads((c / "run.json").read_text())["ok"] for c in cells)
     lines = (folder / "results.jsonl").read_text().splitlines()
     assert len(lines) == 3
+    # Each run records the code and the intent model it ran with, and the report counts them.
+    ran = {(json.loads(x)["commit"], json.loads(x)["intent_model"]) for x in lines}
+    assert ran == {(code_commit(), model_digest(SHIPPED_MODEL_DIR))} and len(code_commit().split("+")[0]) == 40
+    assert report["provenance"]["commits"] == {code_commit(): 3}
     # Each session's timeline, as the probe saw it on the bus: the arms' phases, the intents, the reset.
     for c in cells:
         events = [json.loads(x) for x in (c / "events.jsonl").read_text().splitlines()]

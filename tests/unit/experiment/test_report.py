@@ -191,3 +191,33 @@ def test_close_calls_are_reduced_and_tested_as_collisions_are_when_every_run_mea
     text = markdown(s, {})
     assert "Close calls (an arm within 5 cm" in text and "intent 1.00" in text and "75% against tracking" in text
     assert "against detection" not in text.split("Close calls")[1].split("\n")[0]
+
+
+def test_the_report_counts_the_runs_of_each_commit_and_intent_model_older_runs_unrecorded():
+    import dataclasses
+
+    new = [dataclasses.replace(r, commit="c" * 40, intent_model="0123456789ab") for r in RESULTS[:8]]
+    s = summarise(new + RESULTS[8:], SETTINGS)
+    assert s["provenance"] == {"commits": {"c" * 40: 8, "unrecorded": 4},
+                               "intent_models": {"0123456789ab": 8, "unrecorded": 4}}  # fmt: skip
+    text = markdown(s, {})
+    assert f"Code (the commit each run ran at): `{'c' * 40}` (8 runs), not recorded (4 runs). Intent model" in text
+    assert "model_digest`): `0123456789ab` (8 runs), not recorded (4 runs)." in text
+    # A pool adds its experiments' up.
+    p = pool([("a", SETTINGS, new), ("b", SETTINGS, RESULTS)])
+    assert p["provenance"]["commits"] == {"unrecorded": 12, "c" * 40: 8}
+
+
+def test_power_is_how_often_a_real_cut_would_show_at_p_below_0_05():
+    from services.experiment.report import _power
+
+    rare, common = [0] * 60 + [1] * 4, [0] * 20 + [1] * 24 + [2] * 20  # 0.06 and 1.0 collisions a run
+    assert _power(rare, 0.38, 64) < 0.2  # a few collisions: a real 38% cut rarely shows
+    assert _power(common, 0.38, 64) > 0.6 and _power(common, 0.8, 64) > 0.99
+    assert _power(rare, 0.38, 64) < _power(rare, 0.38, 1024)  # more runs, more power
+    assert _power(rare, 0.0, 256) < 0.1  # no cut: about the test's 5 % false alarms, one-sided
+    assert _power([0] * 64, 0.38, 64) is None and _power(common, 0.38, 64, seed=0) == _power(common, 0.38, 64, seed=0)
+    s = summarise(RESULTS, SETTINGS)
+    assert s["power_vs_tracking"]["reduction"] == 0.38 and s["power_vs_tracking"]["runs"] == 4
+    assert 0.0 <= s["power_vs_detection"]["power"] <= 1.0
+    assert "Power: an experiment of 4 intent runs shows a 38% cut against tracking" in markdown(s, {})

@@ -1,10 +1,15 @@
-"""The experiment's settings: which detectors it takes, and the deploy overrides each one gets."""
+"""The experiment's settings: which detectors it takes, and the deploy overrides each one gets; what each run
+records beyond them (the commit, the intent model)."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
 import pytest
 
-from services.experiment.runner import Settings, deployment_for
+from services.experiment.runner import Settings, code_commit, deployment_for, model_digest, provenance
+from services.intent.config import SHIPPED_MODEL_DIR
 
 
 @pytest.mark.parametrize("perception, render", [("oracle", "false"), ("classical", "true"), ("learned", "true")])
@@ -64,3 +69,37 @@ def test_without_jobs_the_experiment_runs_a_session_a_core_at_most_four(monkeypa
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)))
     assert cli.default_jobs() == jobs == min(cores, cli.MAX_DEFAULT_JOBS)
+
+
+def _git(repo, *args: str) -> None:
+    subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t.invalid", *args],
+                   check=True, capture_output=True)  # fmt: skip
+
+
+def test_each_run_records_the_commit_and_marks_a_checkout_with_changes_dirty(tmp_path) -> None:
+    assert code_commit(tmp_path) == ""  # not a git checkout
+    _git(tmp_path, "init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    _git(tmp_path, "add", "a.py")
+    _git(tmp_path, "commit", "-q", "-m", "one")
+    head = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    assert code_commit(tmp_path) == head and len(head) == 40
+    (tmp_path / "notes.txt").write_text("untracked files change no result\n")
+    assert code_commit(tmp_path) == head
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert code_commit(tmp_path) == head + "+dirty"
+
+
+def test_the_intent_model_is_named_by_the_digest_of_its_networks_and_normaliser(tmp_path) -> None:
+    model = tmp_path / "model"
+    shutil.copytree(SHIPPED_MODEL_DIR, model)
+    shipped = model_digest(SHIPPED_MODEL_DIR)
+    assert len(shipped) == 12 and int(shipped, 16) >= 0 and model_digest(model) == shipped
+    (model / "model.json").write_text("{}")  # how it was made: not what it predicts
+    assert model_digest(model) == shipped
+    (model / "normaliser.json").write_text((model / "normaliser.json").read_text() + " ")
+    assert model_digest(model) not in ("", shipped)
+    (model / "right.onnx").unlink()
+    assert model_digest(model) == ""
+    # The experiment's own: the deploy file's intent service, which runs the shipped model.
+    assert provenance(Settings())["intent_model"] == shipped

@@ -34,9 +34,12 @@ def test_the_twin_advances_one_period_a_tick_while_answered(cell_file, supervise
         tick = ticks.recv(timeout_s=10.0)
         assert tick is not None, f"lockstep stalled at step {seen[-1].step} with an answering service"
         seen.append(tick)
-    # Every tick is the next step, one lockstep period (50 ms) of simulated time later.
+    # Every tick is the next step, one lockstep period (50 ms) of simulated time later; or the same step
+    # again, at the same time, while its answer is late: the twin says a step again until its services
+    # answer it, for late joiners (test_the_twin_does_not_advance_without_answers), and the ticker may
+    # come up after the twin's first step.
     for a, b in zip(seen, seen[1:]):
-        assert b.step == a.step + 1 and b.sim_time_ns - a.sim_time_ns == 50_000_000
+        assert (b.step, b.sim_time_ns) in ((a.step + 1, a.sim_time_ns + 50_000_000), (a.step, a.sim_time_ns)), (a, b)
 
 
 def test_the_twin_does_not_advance_without_answers(cell_file, supervise, cell_bus):

@@ -157,8 +157,8 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
         out["close_calls"][f"p_value_vs_{other}"] = (
             _ranksum([r.close_calls for r in intent], [r.close_calls for r in theirs]) if near_ok else None)
         target = TARGETS[f"reduction_vs_{other}_min"]
-        out[f"power_vs_{other}"] = {"reduction": target, "runs": len(intent),
-                                    "power": _power([r.collisions for r in theirs], target, len(intent)) if ok else None}
+        power = _power([r.collisions for r in theirs], target, len(intent)) if ok else None
+        out[f"power_vs_{other}"] = {"reduction": target, "runs": len(intent), "power": power}
     if intent and by.get("detection"):
         out["intent_cycle_time_not_longer_than_detection"] = (
             strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
@@ -179,7 +179,8 @@ def _provenance_line(summary: dict) -> list[str]:
         return []
 
     def each(counts: dict[str, int]) -> str:
-        return ", ".join(f"`{k}` ({n} runs)" if k != UNRECORDED else f"not recorded ({n} runs)" for k, n in counts.items())
+        return ", ".join(f"`{k}` ({n} runs)" if k != UNRECORDED else f"not recorded ({n} runs)"
+                         for k, n in counts.items())  # fmt: skip
 
     return ["", f"Code (the commit each run ran at): {each(prov['commits'])}. Intent model (the sha256 of its networks "
             f"and normaliser, `services.experiment.runner.model_digest`): {each(prov['intent_models'])}."]

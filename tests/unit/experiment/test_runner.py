@@ -82,7 +82,8 @@ def test_each_run_records_the_commit_and_marks_a_checkout_with_changes_dirty(tmp
     (tmp_path / "a.py").write_text("x = 1\n")
     _git(tmp_path, "add", "a.py")
     _git(tmp_path, "commit", "-q", "-m", "one")
-    head = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True)
+    head = head.stdout.strip()
     assert code_commit(tmp_path) == head and len(head) == 40
     (tmp_path / "notes.txt").write_text("untracked files change no result\n")
     assert code_commit(tmp_path) == head

@@ -372,6 +372,12 @@ class ArmCycle:
         actions.append(Action(trajectory=plan.trajectory))
         return True
 
+    def _plan_failed(self, object_id: int, plan: Plan) -> None:
+        """Count a pick of ``object_id`` given up for want of ``plan`` towards ``max_plan_failures``, unless
+        no planner answered (``Plan.answered``)."""
+        if plan.answered:
+            self._failures[object_id] = self._failures.get(object_id, 0) + 1
+
     def _send_line(self, motion: Motion, view: ArmView, phase: Phase, actions: list[Action], dz_m: float,
                    dxy_m: tuple[float, float] = (0.0, 0.0)) -> bool:  # fmt: skip
         """A line of ``phase`` from where the arm is, ``dz_m`` up and ``dxy_m`` across (watched when the
@@ -419,8 +425,8 @@ class ArmCycle:
         plan = motion.to_point(self.arm, above)
         if self._send(plan, Phase.APPROACH, actions, ("point", above)):
             self.target, self._aim = target, None  # its detections are averaged afresh (``_refine_target``)
-        elif plan.answered:
-            self._failures[target.object_id] = self._failures.get(target.object_id, 0) + 1
+        else:
+            self._plan_failed(target.object_id, plan)
 
     # --- the tick
     def tick(self, now_s: float, view: ArmView, apples: Sequence[Apple], occupied: set[str], taken: set[int],
@@ -812,8 +818,8 @@ class ArmCycle:
             return
         # No way on: the motion is given up as a failed plan is (the gripper opens, the pick starts again).
         self._held_since_s = None
-        if self.target is not None and plan.answered:
-            self._failures[self.target.object_id] = self._failures.get(self.target.object_id, 0) + 1
+        if self.target is not None:
+            self._plan_failed(self.target.object_id, plan)
         self.target = None
         self._gripper(self.config.open_width_m, "failed", now_s, actions)
         self.reason = f"phase {int(self.phase)}: {plan.reason or 'the arm could not be held'}"

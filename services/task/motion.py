@@ -135,8 +135,7 @@ class BusMotion:
             try:
                 reply = self.bus.request(self.key, around, PlanReply, timeout_s=self.timeout_s)
             except BusError as exc:  # no planner to answer (it may be starting): asking again would not help
-                self.failures += 1
-                return Plan(None, f"planner: {exc}", answered=not isinstance(exc, BusTimeout))
+                return self._unplanned(exc)
             if reply.success:
                 self.detours_planned += 1
                 return Plan(join_segments(reply))
@@ -148,13 +147,18 @@ class BusMotion:
     def _ask(self, req: PlanRequest) -> Plan:
         try:
             reply = self.bus.request(self.key, req, PlanReply, timeout_s=self.timeout_s)
-        except BusError as exc:  # an error reply; or none (BusTimeout): no planner up, or it is restarting
-            self.failures += 1
-            return Plan(None, f"planner: {exc}", answered=not isinstance(exc, BusTimeout))
+        except BusError as exc:
+            return self._unplanned(exc)
         if not reply.success:
             self.failures += 1
             return Plan(None, f"{reply.failure}: {reply.reason}")
         return Plan(join_segments(reply))
+
+    def _unplanned(self, exc: BusError) -> Plan:
+        """No plan for a request the planner did not answer: an error reply, or none (``BusTimeout``: no
+        planner up, or it is restarting; ``Plan.answered`` False)."""
+        self.failures += 1
+        return Plan(None, f"planner: {exc}", answered=not isinstance(exc, BusTimeout))
 
     @staticmethod
     def _point_request(arm: str, point_m) -> PlanRequest:

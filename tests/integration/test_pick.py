@@ -68,24 +68,26 @@ def _granting(bus) -> threading.Event:
     return quit_
 
 
-def _picked(statuses, scenes, phases, timeout_s: float = 150.0) -> None:
-    """Waits for a pick and checks it: every phase in order, and the apple at rest in the arm's buffer."""
+def _pick_problem(statuses, scenes, phases, timeout_s: float = 150.0) -> str:
+    """Waits for a pick and checks it: every phase in order, and the apple at rest in the arm's buffer.
+    Returns what is wrong, or "" when nothing is."""
     deadline = time.monotonic() + timeout_s
     done = None
     while time.monotonic() < deadline and done is None:
         time.sleep(0.5)
         done = next((a for m in statuses[-3:] for a in m.arms if a.picks_done >= 1), None)
-    assert done is not None, f"no pick completed; phases {phases}"
+    if done is None:
+        return f"no pick completed; phases {phases}"
     time.sleep(1.0)  # the released apple settles
     # The cycle went through every phase of a pick, in order.
     seq = phases[done.arm]
-    assert [p for p in seq if p <= 5][:6] == [0, 1, 2, 3, 4, 5], seq
-    assert done.buffer_count >= 1
+    if [p for p in seq if p <= 5][:6] != [0, 1, 2, 3, 4, 5] or done.buffer_count < 1:
+        return f"the {done.arm} arm's phases {seq}, buffer {done.buffer_count}"
     # And the twin agrees: an apple rests in one of that arm's buffer places.
     places = np.asarray(PICKING_V1.robot_buffers[done.arm], float)
     apples = [np.asarray(s.pose.position_m) for s in scenes[-1].shapes if s.group == "objects"]
     in_buffer = [p for p in apples if np.min(np.linalg.norm(places[:, :2] - p[:2], axis=1)) < 0.045 and p[2] < PICKING_V1.table_height_m + 0.06]
-    assert in_buffer, f"no apple in the {done.arm} buffer: {[tuple(np.round(p, 3)) for p in apples]}"
+    return "" if in_buffer else f"no apple in the {done.arm} buffer: {[tuple(np.round(p, 3)) for p in apples]}"
 
 
 @pytest.mark.parametrize("mode", ["realtime", "lockstep"])
@@ -97,9 +99,10 @@ def test_baxter_picks_an_apple_into_its_buffer(cell_file, supervise, cell_bus, m
     statuses, scenes, phases = _watch(bus)
     quit_ = _granting(bus)
     try:
-        _picked(statuses, scenes, phases)
+        problem = _pick_problem(statuses, scenes, phases)
     finally:
         quit_.set()
+    assert problem == "", problem
 
 
 def test_a_planner_that_joins_late_costs_the_task_no_apple(cell_file, supervise, cell_bus, spawn):
@@ -124,6 +127,7 @@ def test_a_planner_that_joins_late_costs_the_task_no_apple(cell_file, supervise,
         assert statuses[-1].objects_remaining > 0 and phases == {"left": [6], "right": [6]}, phases
         spawn([sys.executable, "-m", "services.planner.main", "--deploy", late.path, "--name", "planner",
                "--connect", cf.endpoint], name="planner")  # fmt: skip
-        _picked(statuses, scenes, phases)
+        problem = _pick_problem(statuses, scenes, phases)
     finally:
         quit_.set()
+    assert problem == "", problem

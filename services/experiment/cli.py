@@ -24,8 +24,9 @@ back to being planned without it (each session's ``task.log`` counts them): comp
 one experiment, run with one number of jobs.
 
 ``hrcell experiment pool DIR DIR ... --out DIR``: the report of several such folders' runs together (they
-must share the cell, strategies, perception, safety and cut-off), each experiment's own figures beside it;
-the sources are read, never written.
+must share the cell, strategies, perception, safety and cut-off; folders of the worker alone join those of
+the same scenes as their reference), each experiment's own figures beside it; the sources are read, never
+written.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from typing import Any
 from common.signals import StopSignal
 from services.experiment.kpi import RunResult
 from services.experiment.report import box_plots, markdown, pool, summarise, with_defaults
-from services.experiment.runner import SAFETY, STRATEGIES, SessionError, Settings, provenance, run_session
+from services.experiment.runner import ALONE, SAFETY, STRATEGIES, SessionError, Settings, provenance, run_session
 from services.perception.config import DETECTORS
 
 QUICK = {"participants": (0,), "runs": 1, "max_run_s": 90.0}
@@ -94,7 +95,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--deploy", default=Settings.deploy, metavar="FILE", help="the cell (default: %(default)s)")
     p.add_argument("--participants", type=_int_list, default=None, metavar="LIST", help="twin participants (default 0-15)")
     p.add_argument("--runs", type=int, default=None, help="runs a participant (default 4)")
-    p.add_argument("--strategies", default=",".join(STRATEGIES), help="comma-separated (default: %(default)s)")
+    p.add_argument("--strategies", default=",".join(STRATEGIES),
+                   help=f"comma-separated (default: %(default)s); {ALONE}: the worker alone, the arms at home (a "
+                        "reference)")
     p.add_argument("--perception", choices=DETECTORS, default="oracle",
                    help="the perception's detector: ground truth with noise (default), or the classical one or the learned "
                         "network on the rendered camera")
@@ -114,7 +117,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                          description="The report of several picking experiments' runs together: the same tables, "
                                      "reductions and rank-sum tests over all their runs, each experiment's own beside "
                                      "them. The folders must share the cell, strategies, perception, safety and "
-                                     "cut-off; they are only read.")  # fmt: skip
+                                     f"cut-off (folders of the worker alone, --strategies {ALONE}, join those of the "
+                                     "same scenes as their reference); they are only read.")  # fmt: skip
     q.add_argument("folders", nargs="+", metavar="DIR", help="experiment folders (settings.json and results.jsonl each)")
     q.add_argument("--out", required=True, metavar="DIR", help="the pooled report's folder (report.md, report.json, plots)")
     q.add_argument("--json", default=None, metavar="PATH", help="write the report's JSON here too")

@@ -18,6 +18,12 @@ from dataclasses import asdict, dataclass, field
 
 from proto.task import PHASES
 
+ALONE = "alone"
+"""A reference beside the strategies, run only when named (``hrcell experiment picking --strategies
+...,alone``): the worker picks the 10 apples alone, the arms at home (the task service runs with no arm,
+``task.arms=[]``). The cycle time a strategy saves against it is what its robot adds to the work (the
+report's ``cycle_time_vs_alone``)."""
+
 EPISODE_GAP_S = 1.0
 """Contacts closer together than this (s) are one collision."""
 CORRECTION_WINDOW_S = 4.0

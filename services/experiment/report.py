@@ -18,6 +18,8 @@ box plots of collisions and cycle time per strategy (as HIP's Fig. 5 and 6) and 
 - ``power_vs_X``: how often an experiment of this many runs would show the target's cut against X with
   p < 0.05 if the cut were real (``_power``: X's runs drawn again, each collision avoided at that rate),
   so that a p-value above 0.05 can be read as "no cut" or as "too few collisions to tell";
+- ``cycle_time_vs_alone``, when the experiment ran the worker alone (``kpi.ALONE``): per strategy, the
+  median cycle time its robot saves against the worker's alone, s, and the rank-sum p-value of the two;
 - ``provenance``: how many runs ran at each commit of the code and with each intent model
   (``RunResult.commit``, ``intent_model``; runs from before they were recorded count as ``unrecorded``).
 
@@ -34,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.experiment.kpi import CLOSE_CALL_M, RunResult
+from services.experiment.kpi import ALONE, CLOSE_CALL_M, RunResult
 
 TARGETS = {"reduction_vs_tracking_min": 0.38, "reduction_vs_detection_min": 0.70, "p_value_max": 0.05}
 UNRECORDED = "unrecorded"
@@ -159,6 +161,12 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
         target = TARGETS[f"reduction_vs_{other}_min"]
         power = _power([r.collisions for r in theirs], target, len(intent)) if ok else None
         out[f"power_vs_{other}"] = {"reduction": target, "runs": len(intent), "power": power}
+    alone = [r.cycle_time_s for r in by.get(ALONE, [])]
+    if alone:
+        out["cycle_time_vs_alone"] = {
+            name: {"median_saved_s": float(np.median(alone) - np.median([r.cycle_time_s for r in runs])),
+                   "p_value": _ranksum([r.cycle_time_s for r in runs], alone)}
+            for name, runs in by.items() if name != ALONE and runs}  # fmt: skip
     if intent and by.get("detection"):
         out["intent_cycle_time_not_longer_than_detection"] = (
             strategies["intent"]["cycle_time_median_s"] <= strategies["detection"]["cycle_time_median_s"])
@@ -199,7 +207,8 @@ def _same_run(a: RunResult, b: RunResult) -> bool:
 def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | None = None) -> dict:
     """The summary of several experiments' runs together; ``sources`` are (name, settings, runs) each.
 
-    Raises ``ValueError`` naming the experiment and the settings when they differ in ``POOL_KEYS``. The
+    Raises ``ValueError`` naming the experiment and the settings when they differ in ``POOL_KEYS``
+    (``_pooled_strategies``: experiments of the worker alone may join those of the strategies). The
     summary's ``settings`` has the shared ones and the participants of all; ``pooled_from`` lists each
     experiment with its own summary's figures; ``repeated_runs`` counts the runs that repeat a run of an
     earlier experiment exactly (same participant, strategy and run number, the same KPIs to the microsecond):
@@ -210,11 +219,12 @@ def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | No
     name0, first, _ = sources[0]
     first = with_defaults(first)
     for name, settings, _ in sources[1:]:
-        diff = [k for k in POOL_KEYS if with_defaults(settings).get(k) != first.get(k)]
+        diff = [k for k in POOL_KEYS if k != "strategies" and with_defaults(settings).get(k) != first.get(k)]
         if diff:
             raise ValueError(f"{name} and {name0} differ in {', '.join(diff)}: only experiments of one cell, "
                              "strategies, perception, safety and cut-off are pooled")  # fmt: skip
     shared = {k: first.get(k) for k in POOL_KEYS}
+    shared["strategies"] = _pooled_strategies(sources)
     everyone = sorted({p for _, s, _ in sources for p in s["participants"]})
     runs = [r for _, _, rs in sources for r in rs]
     out = summarise(runs, {**shared, "participants": everyone}, wall_s=wall_s)
@@ -238,6 +248,36 @@ def pool(sources: list[tuple[str, dict, list[RunResult]]], *, wall_s: float | No
     out["repeated_runs"] = repeated
     out["by_scene"] = _by_scene(runs, shared["strategies"])
     return out
+
+
+def _scene_sets(sources: list[tuple[str, dict, list[RunResult]]]) -> set[tuple]:
+    """The scenes the experiments ran: (seed, participants, runs a participant) of each."""
+    return {(st["seed"], tuple(st["participants"]), st["runs"]) for _, st, _ in sources}
+
+
+def _pooled_strategies(sources: list[tuple[str, dict, list[RunResult]]]) -> list[str]:
+    """The strategies of pooled experiments: the same in each, except experiments of the worker alone only
+    (``ALONE``), which join as the reference of the others when they ran the same scenes (seeds,
+    participants and runs); ``ValueError`` otherwise."""
+    alone = [src for src in sources if list(src[1]["strategies"]) == [ALONE]]
+    robots = [src for src in sources if list(src[1]["strategies"]) != [ALONE]]
+    names = {tuple(st["strategies"]) for _, st, _ in robots} or {(ALONE,)}
+    if len(names) > 1:
+        name0, first = robots[0][0], tuple(robots[0][1]["strategies"])
+        other = next(n for n, st, _ in robots if tuple(st["strategies"]) != first)
+        raise ValueError(f"{other} and {name0} differ in strategies: only experiments of one cell, strategies, "
+                         f"perception, safety and cut-off are pooled (and those of the worker alone, {ALONE}, "
+                         "with others)")  # fmt: skip
+    (strategies,) = names
+    if alone and robots:
+        if ALONE in strategies:
+            raise ValueError(f"{robots[0][0]} ran the worker alone already: experiments of the worker alone join "
+                             "others that did not")  # fmt: skip
+        if _scene_sets(alone) != _scene_sets(robots):
+            raise ValueError(f"the experiments of the worker alone ({', '.join(n for n, _, _ in alone)}) ran other "
+                             "scenes than the strategies' (seeds, participants, runs): the reference must run the same")
+        return [*strategies, ALONE]
+    return list(strategies)
 
 
 def scene_means(runs: list[RunResult], strategies) -> dict[str, list[float]]:
@@ -415,6 +455,10 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
         lines += ["", f"Power: an experiment of {power[0][1]['runs']} intent runs shows {each}, with p < "
                   f"{summary['targets']['p_value_max']}, where the cut is real: its runs drawn from the other "
                   f"strategy's runs with each collision avoided at that rate ({POWER_DRAWS} draws)."]  # fmt: skip
+    if summary.get("cycle_time_vs_alone"):
+        each = "; ".join(f"{n} {v['median_saved_s']:+.1f} s (p {_p(v['p_value'])})"
+                         for n, v in summary["cycle_time_vs_alone"].items())  # fmt: skip
+        lines += ["", f"Cycle time saved against the worker alone (the arms at home), at the median: {each}."]
     if "by_scene" in summary:
         lines += ["", *_scene_lines(summary["by_scene"])]
     t = summary["targets"]

@@ -37,7 +37,7 @@ from common.deploy import Deployment, load_deployment
 from common.stepclock import StepClock
 from common.supervisor import Supervisor
 from proto import Flag, Skeleton, topics
-from services.experiment.kpi import RunResult, Session
+from services.experiment.kpi import ALONE, RunResult, Session
 from services.intent.config import SHIPPED_MODEL_DIR
 from services.perception.config import DETECTORS, NEEDS
 from services.task.config import Config as TaskConfig
@@ -46,6 +46,7 @@ from services.task.strategy import likely_areas
 log = logging.getLogger("hrcell.experiment")
 
 STRATEGIES = ("detection", "tracking", "intent")
+KNOWN = (*STRATEGIES, ALONE)
 SAFETY = ("monitor", "contact")
 """``monitor``: the cell's safety service as ``hrcell up`` runs it (separation monitoring and the virtual
 force slow and stop the arms near the worker). ``contact``: neither acts (``safety.separation.enabled``,
@@ -88,9 +89,9 @@ class Settings:
     """A cell that does not advance for this long (wall clock, s) has failed."""
 
     def __post_init__(self) -> None:
-        bad = [s for s in self.strategies if s not in STRATEGIES]
-        if bad or not self.strategies:
-            raise ValueError(f"strategies must be among {', '.join(STRATEGIES)}, not {list(self.strategies)}")
+        bad = [s for s in self.strategies if s not in KNOWN]
+        if bad or not self.strategies or len(set(self.strategies)) < len(self.strategies):
+            raise ValueError(f"strategies must be among {', '.join(KNOWN)}, each once, not {list(self.strategies)}")
         if not self.participants or any(p < 0 for p in self.participants):
             raise ValueError(f"participants must be numbers 0 or more, not {list(self.participants)}")
         if self.runs < 1:
@@ -123,7 +124,9 @@ class Settings:
             f"twin.joint_state_hz={state_hz}", f"twin.gripper_state_hz={state_hz}",
             f"twin.render={'true' if 'rgb' in NEEDS[self.perception] else 'false'}",
             f"twin.participant_seed={participant}", f"twin.seed={self.session_seed(participant, first_run)}",
-            f"task.strategy={strategy}", f"perception.detector={self.perception}",
+            # The worker alone: a task service with no arm (its strategy moot), the robot at home.
+            *(["task.strategy=detection", "task.arms=[]"] if strategy == ALONE else [f"task.strategy={strategy}"]),
+            f"perception.detector={self.perception}",
         ] + (["safety.separation.enabled=false", "safety.force.enabled=false"] if self.safety == "contact" else [])  # fmt: skip
 
 

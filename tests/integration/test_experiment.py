@@ -1,6 +1,6 @@
 """``hrcell experiment picking`` as a user runs it: the three strategies through the services on the bus
-(``--quick``), the report it writes, resuming from its finished sessions, and refused settings; and
-``hrcell experiment collisions`` on what it left."""
+(``--quick``), the report it writes, resuming from its finished sessions, the worker alone as the reference, and
+refused settings; and ``hrcell experiment collisions`` on what it left."""
 
 from __future__ import annotations
 
@@ -93,6 +93,26 @@ def test_a_quick_experiment_runs_every_strategy_over_the_bus_writes_its_report_a
     # Other settings in the same folder are refused with the reason.
     other = experiment("--quick", "--runs", "2", "--out", folder, timeout_s=60.0)
     assert other.returncode != 0 and "other settings (runs)" in other.stderr
+
+
+def test_the_worker_alone_picks_every_apple_with_the_arms_at_home_as_the_reference(tmp_path: Path) -> None:
+    out, folder = tmp_path / "out.json", tmp_path / "exp"
+    r = experiment("--quick", "--strategies", "detection,alone", "--json", out, "--out", folder, "--jobs", "2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads(out.read_text())
+    alone = report["strategies"]["alone"]
+    assert alone["runs"] == 1 and alone["robot_apples"] == [0] and alone["collisions"] == [0]
+    assert alone["finished"] == 1 and 5.0 < alone["cycle_time_s"][0] < 90.0, "the worker picks all 10 apples"
+    saved = report["cycle_time_vs_alone"]
+    assert set(saved) == {"detection"}
+    detection = report["strategies"]["detection"]["cycle_time_s"][0]
+    assert saved["detection"]["median_saved_s"] == pytest.approx(alone["cycle_time_s"][0] - detection, abs=2e-3)
+    assert "Cycle time saved against the worker alone" in (folder / "report.md").read_text()
+    # The arms never left home: the probe saw no arm's phase at all in the session of the worker alone.
+    (cell,) = [c for c in (folder / "cells").iterdir()
+               if "arms=[]" in json.loads((c / "run.json").read_text())["overrides"]["task"]]
+    events = [json.loads(x) for x in (cell / "events.jsonl").read_text().splitlines()]
+    assert not [e for e in events if e["kind"] == "task"] and [e for e in events if e["kind"] == "reset"]
 
 
 @pytest.mark.parametrize("args, reason", [

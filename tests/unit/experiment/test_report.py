@@ -61,6 +61,23 @@ def test_the_markdown_report_and_the_box_plots(tmp_path):
     assert "safety: **contact** (no separation monitor" in contact
 
 
+def test_the_cycle_time_each_strategy_saves_against_the_worker_alone(tmp_path):
+    alone = runs("alone", [0, 0, 0, 0], [61, 63, 60, 62])  # median 61.5 s
+    s = summarise(RESULTS + alone, {**SETTINGS, "strategies": [*SETTINGS["strategies"], "alone"]})
+    saved = s["cycle_time_vs_alone"]
+    assert set(saved) == {"detection", "tracking", "intent"}
+    assert saved["detection"]["median_saved_s"] == 61.5 - 56.5 and saved["intent"]["median_saved_s"] == 61.5 - 60.5
+    assert saved["tracking"]["median_saved_s"] == 61.5 - 61.5
+    # Every detection run is shorter than every run alone: R = 10 among 8 without ties.
+    z = -8 / math.sqrt(16 / 12 * 9)
+    assert abs(saved["detection"]["p_value"] - math.erfc(abs(z) / math.sqrt(2))) < 1e-9
+    text = markdown(s, {})
+    assert "Cycle time saved against the worker alone (the arms at home), at the median: detection +5.0 s (p " in text
+    assert "intent +1.0 s" in text and "| alone | 4 | 4 | 0 | 0.00 |" in text
+    assert "cycle_time_vs_alone" not in summarise(RESULTS, SETTINGS)
+    assert "worker alone" not in markdown(summarise(RESULTS, SETTINGS), {})
+
+
 def test_reductions_compare_means_per_run_when_strategies_have_unequal_runs():
     partial = runs("intent", [2], [50]) + runs("tracking", [1, 3, 2, 2], [50, 50, 50, 50])
     s = summarise(partial, {**SETTINGS, "strategies": ["tracking", "intent"]})
@@ -117,6 +134,25 @@ def test_experiments_of_other_conditions_are_not_pooled(key, value):
         pool([("a", SETTINGS, RESULTS), ("b", {**SETTINGS, key: value}, RESULTS)])
     with pytest.raises(ValueError, match="two experiments or more"):
         pool([("a", SETTINGS, RESULTS)])
+
+
+def test_experiments_of_the_worker_alone_join_a_pool_as_the_reference_of_the_same_scenes():
+    alone_only = {**SETTINGS, "strategies": ["alone"]}
+    alone = runs("alone", [0, 0, 0, 0], [61, 63, 60, 62])
+    p = pool([("a", SETTINGS, RESULTS), ("ref", alone_only, alone)])
+    assert p["settings"]["strategies"] == ["detection", "tracking", "intent", "alone"]
+    assert p["strategies"]["alone"]["runs"] == 4 and p["strategies"]["intent"]["runs"] == 4
+    assert p["cycle_time_vs_alone"]["detection"]["median_saved_s"] == 5.0
+    assert p["reduction_vs_tracking"] == summarise(RESULTS, SETTINGS)["reduction_vs_tracking"]
+    assert "| `ref` | 0-1 x 2 (seed 0) | 4 | n/a | n/a | n/a | 0.00 |" in markdown(p, {})
+    with pytest.raises(ValueError, match=r"the worker alone \(ref\) ran other scenes than the strategies'"):
+        pool([("a", SETTINGS, RESULTS), ("ref", {**alone_only, "seed": 1}, alone)])
+    with_alone = {**SETTINGS, "strategies": [*SETTINGS["strategies"], "alone"]}
+    with pytest.raises(ValueError, match="a ran the worker alone already"):
+        pool([("a", with_alone, RESULTS + alone), ("ref", alone_only, alone)])
+    # Experiments of the worker alone only pool among themselves too.
+    refs = pool([("r1", alone_only, alone), ("r2", {**alone_only, "seed": 1}, alone)])
+    assert refs["settings"]["strategies"] == ["alone"] and refs["strategies"]["alone"]["runs"] == 8
 
 
 def test_a_p_value_too_small_for_three_decimals_is_written_with_its_exponent():

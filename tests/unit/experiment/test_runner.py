@@ -40,6 +40,20 @@ def test_the_contact_condition_switches_off_the_separation_monitor_and_the_virtu
         Settings(safety="off")
 
 
+def test_the_worker_alone_runs_the_cell_with_a_task_service_of_no_arm() -> None:
+    services = {s.name: s for s in deployment_for(Settings(strategies=("intent", "alone")), "alone", 3).services}
+    assert services["task"].config["arms"] == [] and services["task"].config["strategy"] == "detection"
+    assert services["twin"].config["participant_seed"] == 3 and "arm" in services  # the robot is there, at home
+    intent = {s.name: s for s in deployment_for(Settings(), "intent", 3).services}["task"].config
+    assert intent["strategy"] == "intent" and "arms" not in intent  # the deploy file's arms
+
+
+@pytest.mark.parametrize("strategies", [(), ("intent", "psychic"), ("intent", "intent")])
+def test_strategies_are_known_ones_each_named_once(strategies) -> None:
+    with pytest.raises(ValueError, match="strategies must be among detection, tracking, intent, alone, each once"):
+        Settings(strategies=strategies)
+
+
 def test_a_session_s_twin_gives_each_arm_s_state_once_a_step_at_the_step_s_end() -> None:
     # The services act once a lockstep step and read the newest states: those at the step's end.
     from common.config import build_config

@@ -63,6 +63,7 @@ def test_a_shipped_pool_is_the_pool_of_the_shipped_experiments_it_names(folder: 
         assert report["strategies"][name]["collisions"] == s["collisions"], name
     for key in KEYS:
         assert report[key] == pytest.approx(again[key], rel=1e-9), key
+    assert report.get("cycle_time_vs_alone") == again.get("cycle_time_vs_alone")  # with the worker alone pooled in
     assert report["by_scene"]["scenes"] == again["by_scene"]["scenes"]
     for key in KEYS[:6]:
         assert report["by_scene"][key] == pytest.approx(again["by_scene"][key], rel=1e-9), key

@@ -375,11 +375,19 @@ def _origins(summary: dict) -> list[str]:
     return lines + [""]
 
 
+def _strategies(names) -> str:
+    """What the report's first line says ran: "3 strategies", "the worker alone", "2 strategies and the worker
+    alone"."""
+    robots = [n for n in names if n != ALONE]
+    count = f"{len(robots)} {'strategy' if len(robots) == 1 else 'strategies'}" if robots else ""
+    return " and ".join(x for x in (count, "the worker alone" if ALONE in names else "") if x)
+
+
 def _pooled_intro(summary: dict) -> list[str]:
     s, sources = summary["settings"], summary["pooled_from"]
     lines = [
         "# Collaborative picking experiments, pooled", "",
-        f"{len(sources)} experiments of one cell reported as one: {len(s['strategies'])} strategies, 10 apples a run, "
+        f"{len(sources)} experiments of one cell reported as one: {_strategies(s['strategies'])}, 10 apples a run, "
         f"in lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
         f"**{summary['safety']}** ({SAFETY_TEXT[summary['safety']]}); runs cut off at {s['max_run_s']:.0f} s of "
         f"simulated time. Each experiment alone:", "",
@@ -416,7 +424,7 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
     lines = _pooled_intro(summary) if "pooled_from" in summary else [
         "# Collaborative picking experiment", "",
         f"{len(s['participants'])} simulated participants (twin participants {s['participants'][0]}-{s['participants'][-1]}, "
-        f"never seen by the intent model) x {s['runs']} runs x {len(s['strategies'])} strategies, 10 apples a run, in "
+        f"never seen by the intent model) x {s['runs']} runs x {_strategies(s['strategies'])}, 10 apples a run, in "
         f"lockstep through the services of `{s['deploy']}`; perception: **{summary['perception']}**; safety: "
         f"**{summary['safety']}** ({SAFETY_TEXT[summary['safety']]}); runs cut off at "
         f"{s['max_run_s']:.0f} s of simulated time.", "",
@@ -433,9 +441,11 @@ def markdown(summary: dict, plots: dict[str, str]) -> str:
             f"| {name} | {st['runs']} | {st['finished']} | {st['collisions_total']} | {_fmt(st['collisions_mean'], '.2f')} | "
             f"{np.mean(st['safety_stops']):.1f} | {np.mean(st['robot_apples']):.1f} | {_fmt(st['cycle_time_median_s'], '.1f')} |"
         )
-    lines += ["", f"| intent against | collision reduction | p (collisions) | {_level()} interval | safety-stop reduction | "
-              "p (safety stops) | p (cycle time) |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
-    for other in ("tracking", "detection"):
+    compared = [o for o in ("tracking", "detection") if "intent" in s["strategies"] and o in s["strategies"]]
+    if compared:  # (not for the worker alone, say)
+        lines += ["", f"| intent against | collision reduction | p (collisions) | {_level()} interval | safety-stop "
+                  "reduction | p (safety stops) | p (cycle time) |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for other in compared:
         red, stops = summary.get(f"reduction_vs_{other}"), summary.get("safety_stops", {})
         sred = stops.get(f"reduction_vs_{other}")
         lines.append(f"| {other} | {_pct(red)} | {_p(summary.get(f'p_value_vs_{other}'))} | "

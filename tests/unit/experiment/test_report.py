@@ -74,6 +74,9 @@ def test_the_cycle_time_each_strategy_saves_against_the_worker_alone(tmp_path):
     text = markdown(s, {})
     assert "Cycle time saved against the worker alone (the arms at home), at the median: detection +5.0 s (p " in text
     assert "intent +1.0 s" in text and "| alone | 4 | 4 | 0 | 0.00 |" in text
+    assert "x 2 runs x 3 strategies and the worker alone, 10 apples" in text
+    only = markdown(summarise(alone, {**SETTINGS, "strategies": ["alone"]}), {})
+    assert "x 2 runs x the worker alone, 10 apples" in only and "intent against" not in only
     assert "cycle_time_vs_alone" not in summarise(RESULTS, SETTINGS)
     assert "worker alone" not in markdown(summarise(RESULTS, SETTINGS), {})
 

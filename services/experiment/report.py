@@ -164,7 +164,7 @@ def summarise(results: list[RunResult], settings: dict, *, wall_s: float | None 
     alone = [r.cycle_time_s for r in by.get(ALONE, [])]
     if alone:
         out["cycle_time_vs_alone"] = {
-            name: {"median_saved_s": float(np.median(alone) - np.median([r.cycle_time_s for r in runs])),
+            name: {"median_saved_s": strategies[ALONE]["cycle_time_median_s"] - strategies[name]["cycle_time_median_s"],
                    "p_value": _ranksum([r.cycle_time_s for r in runs], alone)}
             for name, runs in by.items() if name != ALONE and runs}  # fmt: skip
     if intent and by.get("detection"):

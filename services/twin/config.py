@@ -21,6 +21,11 @@ class Config:
     """Which simulated participant works at the bench (``twin.worker.population``)."""
     worker: bool = True
     """Whether the simulated worker is in the cell."""
+    worker_withdraws: bool = True
+    """Whether the worker draws back when the robot touches it (``twin.worker.Worker.touched``): the hand
+    reaching for an apple on the touched side gives the reach up after the participant's reaction time
+    and returns to rest. Off: the worker's hands go on through the contact as scripted (the cell's
+    behaviour up to the experiments of seeds 11-15)."""
     worker_waits_for: list[str] = field(default_factory=list)
     """Services (deploy file names) whose liveliness tokens the worker waits for before starting work:
     the experiment's start signal, given when the robot side is up (HIP §IV: worker and robot start

@@ -362,6 +362,8 @@ class TwinCore:
             if last is not None and self.sim_time_ns - last < CONTACT_GAP_S * 1e9:
                 continue
             arm = self._link_sides.get(robot, "")
+            if self.config.worker_withdraws and self.worker is not None:
+                self.worker.touched(human)
             yield Out(
                 topics.COLLISION,
                 proto.CollisionEvent(

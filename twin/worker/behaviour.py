@@ -14,7 +14,10 @@ the current position and velocity, to another apple). If an apple it reaches for
 took it), the worker notices after its reaction time and re-targets. When told that the robot's buffers
 are full it presses the reset button (reach, press, return), after its reaction time, again every
 ``RESET_RETRY_S`` while the flag stays up. With nothing it may pick for ``WAIT_WITHDRAW_S`` (the robot is
-over the apples left, or there are none) it lowers its hands off the bench until it has.
+over the apples left, or there are none) it lowers its hands off the bench until it has. Touched by the
+robot (``Worker.touched``, the twin's contacts), it draws back: after its reaction time, a hand on the
+touched side that is reaching for an apple gives the reach up and returns to rest, and the next pick
+waits its pace (a hand holding an apple carries on).
 
 The body follows the hands: the trunk leans and twists toward the posture where the hands are going
 (``BodyModel.trunk_goal`` of the segments' ends), through a critically damped, rate-limited follower
@@ -24,7 +27,8 @@ round their arms no faster than ``ELBOW_SWIVEL_RATE_RAD_S``.
 Events tell the twin what to do with the objects: ``grasped`` (attach the apple to the hand: its centre
 is ``WorkerState.held[hand][1]`` every step until ``released``), ``released`` (the apple drops into the
 worker's buffer at the event's position), ``pressed_reset``. ``reach_started``, ``target_changed`` and
-``hesitated`` are ground truth for evaluating intent prediction.
+``hesitated`` are ground truth for evaluating intent prediction; ``withdrew`` is a reach given up at a
+contact.
 
 Determinism: every random draw comes from one generator seeded by (participant.seed, seed); apples are
 considered in sorted id order, so the same participant, seed and inputs give identical output.
@@ -88,13 +92,17 @@ are none) takes its hands off the bench, in front of the hips, until it has (s).
 the bench beside a working arm hold that arm at the separation monitor's stop for minutes (measured: runs
 of the experiment cut off at 300 s with the worker waiting for the arm and the arm for the worker)."""
 
+WITHDRAW_SPEED = 1.0
+"""A hand withdrawing from a contact with the robot moves at this fraction of the participant's reach
+speed (a return to rest after a pick: 0.8)."""
+
 ACTIONS: tuple[str, ...] = (
     "idle", "reach", "hesitate", "grasp", "carry", "release", "return", "press_reach", "press",
 )  # fmt: skip
 """Per-hand actions; ``WorkerState.action`` is the active hand's."""
 
 EVENT_KINDS: tuple[str, ...] = (
-    "reach_started", "target_changed", "hesitated", "grasped", "released", "pressed_reset",
+    "reach_started", "target_changed", "hesitated", "grasped", "released", "pressed_reset", "withdrew",
 )  # fmt: skip
 
 
@@ -287,6 +295,10 @@ class Worker:
         self._trunk = motion.CriticallyDamped(self._trunk_goal(), TRUNK_OMEGA_RAD_S,
                                               (TRUNK_LEAN_RATE_RAD_S, TRUNK_LEAN_RATE_RAD_S, TRUNK_TWIST_RATE_RAD_S))
         self._elbow_dirs: dict[str, np.ndarray] | None = None
+        self._touched: dict[str, float] = {}
+        """Per hand, when a contact on its side (or the head or trunk) was first felt and not yet reacted to."""
+        self.touches = 0
+        """Contacts with the robot the worker has been told of (``touched``)."""
         self._state = self._compose(0.0)
 
     # --- geometry -------------------------------------------------------------------------------------
@@ -404,17 +416,42 @@ class Worker:
         else:
             self._emit("target_changed", side, apple_id, centre, detail=f"from {changed_from}")
 
-    def _start_return(self, side: str, *, waiting: bool = False) -> None:
-        """Back to rest, or (``waiting``) off the bench."""
+    def _start_return(self, side: str, *, waiting: bool = False, speed: float | None = None) -> None:
+        """Back to rest, or (``waiting``) off the bench; ``speed``: of the reach speed (0.8, 0.5 waiting)."""
         h, t = self._hands[side], self.t
         pos, vel, acc = h.kin(t)
         goal, rot = self._waiting_goal(side) if waiting else self._rest_goal(side)
-        seg = motion.replan(pos, vel, acc, goal, self._speed(0.5 if waiting else 0.8),
+        if speed is None:
+            speed = 0.5 if waiting else 0.8
+        seg = motion.replan(pos, vel, acc, goal, self._speed(speed),
                             self.participant.min_reach_duration_s, arc_height_m=0.02)  # fmt: skip
         h.move(t, seg, rot)
         h.set_shape(t, RELAXED, seg.duration_s)
         h.action, h.target_id, h.target_pos = "return", None, None
         h.hesitate_at = h.change_at = None
+
+    def touched(self, link: str) -> None:
+        """A robot link touched the worker's ``link`` (a ``Capsule`` link: ``hand_left``, ``forearm_right``,
+        ``upper_arm_left``, ``head``, ``torso``), now. The hand of that side, or both for the head and
+        trunk, react at the next step after the participant's reaction time (``_withdraw``)."""
+        self.touches += 1
+        sides = [s for s in SIDES if link.endswith("_" + s)] or list(SIDES)
+        for side in sides:
+            self._touched.setdefault(side, self.t)
+
+    def _withdraw(self) -> None:
+        """The reaction to a contact: each touched hand reaching for an apple, not holding one, gives the
+        reach up and draws back to rest (``WITHDRAW_SPEED``); the next pick waits the worker's pace."""
+        due = [s for s, t0 in self._touched.items() if self.t - t0 >= self.participant.reaction_time_s]
+        for side in due:
+            del self._touched[side]
+            h = self._hands[side]
+            if h.action not in ("reach", "hesitate", "grasp") or h.held_id is not None:
+                continue
+            self._emit("withdrew", side, h.target_id, h.target_pos)
+            self._start_return(side, speed=WITHDRAW_SPEED)
+            self._next_pick_t = max(self._next_pick_t, self.t + self._pace())
+            self._second_pick_t = None
 
     def _start_press(self, side: str) -> None:
         h, t = self._hands[side], self.t
@@ -703,6 +740,8 @@ class Worker:
         self._events = []
         apples = self.layout.current_apples()
         full = self.layout.buffers_full()
+        if self._touched:
+            self._withdraw()
         for side in SIDES:
             self._update_hand(side, apples)
         self._coordinate(apples, full)

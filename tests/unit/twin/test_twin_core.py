@@ -53,13 +53,14 @@ def test_commands_are_clipped_to_the_joint_limits_and_bad_ones_refused():
     assert arm.velocity_target[0] == pytest.approx(arm.max_velocity[0])
 
 
-def test_a_worker_hand_driven_into_a_robot_link_is_a_collision_event():
-    core = _core("baxter")
+@pytest.mark.parametrize("withdraws", [True, False])
+def test_a_worker_hand_driven_into_a_robot_link_is_a_collision_event(withdraws):
+    core = TwinCore(Config(robot="baxter", render=False, worker_withdraws=withdraws))
     gripper = next(link for link in core.cell.articulation.links if link.entity.name == "left_lower_forearm")
     target = np.asarray(gripper.entity.pose.p, dtype=float)
     hand = next(c for c in core.worker_state.capsules if c.link.startswith("hand"))
-    # Take the worker out of the loop and sweep its hand capsule through the gripper.
-    core.worker = None
+    # Hold the worker's own motion and sweep its hand capsule through the gripper.
+    core.worker_waiting = True
     events = []
     for s in np.linspace(0.0, 1.0, 120):
         a = target + np.array([0.0, -0.3 + 0.4 * s, 0.0])
@@ -72,6 +73,8 @@ def test_a_worker_hand_driven_into_a_robot_link_is_a_collision_event():
     assert np.linalg.norm(np.array(first.position_m) - target) < 0.3
     # One touch is one event, not one a step.
     assert len({(e.human_link, e.robot_link) for e in events}) == len(events)
+    # The worker is told of each (it draws back a reaching hand), unless the twin is set not to.
+    assert core.worker.touches == (len(events) if withdraws else 0)
 
 
 def _run(seed: int, steps: int = 240 * 3) -> list[tuple]:

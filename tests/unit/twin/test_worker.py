@@ -392,6 +392,67 @@ def test_a_target_taken_by_the_robot_makes_the_worker_retarget():
     assert switch[0].t_s - t_taken >= p.reaction_time_s
 
 
+def test_a_touched_worker_draws_back_its_reaching_hand_after_its_reaction_time():
+    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
+    touch: dict[str, float] = {}
+
+    def robot_touches(worker, st, view):
+        side = st.active_hand
+        if not touch and st.action == "reach" and side is not None:
+            touch["t"], touch["side"], touch["apple"] = worker.t, side, st.target_id
+            other = "left" if side == "right" else "right"
+            worker.touched(f"upper_arm_{other}")  # the idle hand's side: nothing to give up
+            worker.touched(f"hand_{side}")
+
+    _, buffer, events, states, apples0 = run_task(p, seed=0, apples=dict(list(apple_grid().items())[:3]),
+                                                  take_away=robot_touches)
+    withdrew = [e for e in events if e.kind == "withdrew"]
+    assert len(withdrew) == 1
+    assert withdrew[0].hand == touch["side"] and withdrew[0].object_id == touch["apple"]
+    assert p.reaction_time_s <= withdrew[0].t_s - touch["t"] <= p.reaction_time_s + 2 * DT
+    # Up to the reaction the reach went on; from it the hand returns, holding nothing.
+    during = [s for s in states if touch["t"] < s.t_s < withdrew[0].t_s]
+    assert during and all(s.hand_actions[touch["side"]] == "reach" for s in during)
+    after = next(s for s in states if s.t_s > withdrew[0].t_s)
+    assert after.hand_actions[touch["side"]] == "return" and touch["side"] not in after.held
+    # The worker goes on: it reaches again and every apple ends in its buffer, the one given up too.
+    later = [e for e in events if e.kind == "reach_started" and e.t_s > withdrew[0].t_s]
+    assert later and sorted(buffer) == sorted(apples0)
+
+
+def test_a_touch_leaves_a_carried_apple_alone_and_the_head_draws_back_every_reaching_hand():
+    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
+    grid = apple_grid()
+    # Touched on the hand that carries an apple: it carries on to the buffer.
+    view = layout(apples={"apple_2": grid["apple_2"]})
+    worker = Worker(p, view, seed=0)
+    touched_at = None
+    while worker.t < 6.0:
+        st = worker.step(DT)
+        for e in st.events:
+            if e.kind == "grasped":
+                view.apples.pop(e.object_id)
+        if touched_at is None and st.held:
+            touched_at = worker.t
+            worker.touched(f"forearm_{next(iter(st.held))}")
+        assert not [e for e in st.events if e.kind == "withdrew"]
+        if touched_at is not None and any(e.kind == "released" for e in st.events):
+            break
+    else:
+        raise AssertionError("the carried apple never reached the buffer")
+    # Touched on the head while reaching: the reaching hand draws back all the same.
+    view = layout(apples={"apple_2": grid["apple_2"]})
+    worker = Worker(p, view, seed=0)
+    kinds, touched = [], False
+    while worker.t < 3.0:
+        st = worker.step(DT)
+        kinds += [e.kind for e in st.events]
+        if st.action == "reach" and not touched:
+            touched = True
+            worker.touched("head")
+    assert touched and "withdrew" in kinds
+
+
 def test_the_worker_leaves_alone_an_apple_the_robot_is_over():
     p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
     grid = apple_grid()

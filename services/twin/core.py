@@ -363,7 +363,7 @@ class TwinCore:
                 continue
             arm = self._link_sides.get(robot, "")
             if self.config.worker_withdraws and self.worker is not None:
-                self.worker.touched(human, contact.points[0].position)
+                self.worker.touched(human)
             yield Out(
                 topics.COLLISION,
                 proto.CollisionEvent(

@@ -17,8 +17,7 @@ are full it presses the reset button (reach, press, return), after its reaction 
 over the apples left, or there are none) it lowers its hands off the bench until it has. Touched by the
 robot (``Worker.touched``, the twin's contacts), it draws back: after its reaction time, a hand on the
 touched side that is reaching for an apple gives the reach up and returns to rest, and the next pick
-waits its pace (a hand holding an apple carries on); while the robot is still where it touched the
-worker, no reach passes by there.
+waits its pace (a hand holding an apple carries on).
 
 The body follows the hands: the trunk leans and twists toward the posture where the hands are going
 (``BodyModel.trunk_goal`` of the segments' ends), through a critically damped, rate-limited follower
@@ -93,12 +92,6 @@ are none) takes its hands off the bench, in front of the hips, until it has (s).
 the bench beside a working arm hold that arm at the separation monitor's stop for minutes (measured: runs
 of the experiment cut off at 300 s with the worker waiting for the arm and the arm for the worker)."""
 
-WARY_RADIUS_M = 0.25
-"""Touched by the robot, the worker keeps its arm's way to an apple (the lines from the hand and from the
-shoulder, in plan view) ``robot_clearance_m`` off the point of the contact while a robot link's origin is
-still within this of that point, m: it does not reach past an arm it has just bumped into (without this,
-a worker that drew back reached again at once past the arm held in its protective stop, and bumped it
-again: on seed 12's scenes, 28 tracking collisions in 64 runs instead of 12, one run 24 contacts)."""
 WITHDRAW_SPEED = 1.0
 """A hand withdrawing from a contact with the robot moves at this fraction of the participant's reach
 speed (a return to rest after a pick: 0.8)."""
@@ -306,8 +299,6 @@ class Worker:
         """Per hand, when a contact on its side (or the head or trunk) was first felt and not yet reacted to."""
         self.touches = 0
         """Contacts with the robot the worker has been told of (``touched``)."""
-        self._wary: list[np.ndarray] = []
-        """Where the robot touched the worker, while a robot link is still near there (``WARY_RADIUS_M``)."""
         self._state = self._compose(0.0)
 
     # --- geometry -------------------------------------------------------------------------------------
@@ -439,14 +430,11 @@ class Worker:
         h.action, h.target_id, h.target_pos = "return", None, None
         h.hesitate_at = h.change_at = None
 
-    def touched(self, link: str, position: Vec3 | None = None) -> None:
+    def touched(self, link: str) -> None:
         """A robot link touched the worker's ``link`` (a ``Capsule`` link: ``hand_left``, ``forearm_right``,
-        ``upper_arm_left``, ``head``, ``torso``), now, at ``position`` (m, world) when known. The hand of
-        that side, or both for the head and trunk, react at the next step after the participant's reaction
-        time (``_withdraw``); later reaches keep off the position while the robot is there (``WARY_RADIUS_M``)."""
+        ``upper_arm_left``, ``head``, ``torso``), now. The hand of that side, or both for the head and
+        trunk, react at the next step after the participant's reaction time (``_withdraw``)."""
         self.touches += 1
-        if position is not None:
-            self._wary.append(np.asarray(position, float).reshape(3))
         sides = [s for s in SIDES if link.endswith("_" + s)] or list(SIDES)
         for side in sides:
             self._touched.setdefault(side, self.t)
@@ -647,26 +635,13 @@ class Worker:
         apple = np.asarray(apple, float)
         start = {s: self.held_position(s) for s in hands}
         side = min(hands, key=lambda s: float(np.linalg.norm(start[s] - apple)))
-        clearance = self.participant.robot_clearance_m
-        if _segment_gap(robot[:, :2], start[side][:2], apple[:2]) < clearance:
+        if _segment_gap(robot[:, :2], start[side][:2], apple[:2]) < self.participant.robot_clearance_m:
             return False
-        wary = self._wary_points(robot)
-        if len(wary):
-            shoulder = self.body.upright_shoulder(self._stand, self.layout.facing, side)
-            if min(_segment_gap(wary[:, :2], a[:2], apple[:2]) for a in (start[side], shoulder)) < clearance:
-                return False
         goals = {s: self._hands[s].goal() for s in SIDES}
         goals[side] = self._grasp_goal(side, apple)[0]
         lean = self.body.trunk_goal(self._stand, self.layout.facing, goals)
         head_then = self.body.head_centre(self._stand, self.layout.facing, lean)
         return _segment_gap(robot, self._state.joint("head"), head_then) >= HEAD_CLEARANCE_M
-
-    def _wary_points(self, robot: np.ndarray) -> np.ndarray:
-        """(K, 3) the points where the robot touched the worker that a robot link's origin (``robot``) is
-        still within ``WARY_RADIUS_M`` of; the others are forgotten."""
-        self._wary = [p for p in self._wary
-                      if len(robot) and float(np.linalg.norm(robot - p, axis=1).min()) < WARY_RADIUS_M]
-        return np.array(self._wary, float).reshape(-1, 3)
 
     def _press_hand(self) -> str | None:
         """The hand to press the reset button with now, or None to wait: the hand nearer the button that
@@ -739,10 +714,8 @@ class Worker:
             claimed = set().union(*(self._claimed(s) for s in SIDES))
             sgn = 1.0 if side == "right" else -1.0
             # The second hand takes the nearest apple on its own side of the body (hands do not cross).
-            robot = self.layout.robot_now()
             ids = [i for i in sorted(apples) if i not in claimed and self.can_reach(side, apples[i])
-                   and sgn * float(np.dot(apples[i] - self._stand, self._right)) > -0.05
-                   and (not len(robot) or self._clear_of_robot(apples[i], [side], robot))]
+                   and sgn * float(np.dot(apples[i] - self._stand, self._right)) > -0.05]
             if ids:
                 here = self.held_position(side)
                 apple = min(ids, key=lambda i: float(np.linalg.norm(apples[i] - here)))

@@ -453,54 +453,6 @@ def test_a_touch_leaves_a_carried_apple_alone_and_the_head_draws_back_every_reac
     assert touched and "withdrew" in kinds
 
 
-def test_a_touched_worker_keeps_off_where_the_robot_touched_it_while_the_robot_is_there():
-    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
-    apple = apple_grid()["apple_2"]
-    # A robot link behind the apple: far enough from the hand's way not to keep the worker off by itself.
-    robot = np.array([[apple[0], apple[1] + 0.20, apple[2] + 0.10]])
-
-    def reaches(touch: bool, until_s: float, worker=None) -> tuple[Worker, list[str]]:
-        if worker is None:
-            worker = Worker(p, layout(apples={"apple_2": apple}, robot_points=lambda: robot), seed=0)
-            if touch:
-                worker.touched("hand_right", position=apple)
-        out = []
-        while worker.t < until_s:
-            for e in worker.step(DT).events:
-                if e.kind == "grasped":
-                    worker.layout.apples.pop(e.object_id)
-                elif e.kind == "reach_started":
-                    out.append(e.object_id)
-        return worker, out
-
-    assert reaches(False, 3.0)[1] == ["apple_2"]  # untouched, the worker takes it past the robot
-    worker, got = reaches(True, 3.0)
-    assert got == []  # touched there, it keeps off while the robot stays
-    robot = np.array([[apple[0] + 0.6, apple[1] + 0.4, apple[2] + 0.3]])  # the robot moves away
-    assert reaches(True, 6.0, worker)[1] == ["apple_2"]
-
-
-def test_the_second_hand_leaves_alone_an_apple_the_robot_is_over():
-    p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=1.0)
-    grid = apple_grid()
-    apples = {"apple_0": grid["apple_0"], "apple_4": grid["apple_4"]}  # one on each side of the body
-    over = np.array([[grid["apple_4"][0], grid["apple_4"][1], TABLE_M + 0.15]])
-
-    def reached(robot_points) -> list[str]:
-        worker = Worker(p, layout(apples=dict(apples), robot_points=robot_points), seed=0)
-        out = []
-        while worker.t < 3.0:
-            for e in worker.step(DT).events:
-                if e.kind == "grasped":
-                    worker.layout.apples.pop(e.object_id)
-                elif e.kind == "reach_started":
-                    out.append(e.object_id)
-        return out
-
-    assert sorted(reached(None)) == ["apple_0", "apple_4"]  # both hands at once, with no robot
-    assert reached(lambda: over) == ["apple_0"]
-
-
 def test_the_worker_leaves_alone_an_apple_the_robot_is_over():
     p = Participant(seed=3, hesitation_prob=0.0, change_of_mind_prob=0.0, both_hands_prob=0.0)
     grid = apple_grid()

@@ -266,6 +266,11 @@ class _Hand:
     def free(self) -> bool:
         return self.action in ("idle", "return") and self.held_id is None
 
+    @property
+    def reaching(self) -> bool:
+        """Going for an apple, not holding one yet (reaching, hesitating or closing on it)."""
+        return self.action in ("reach", "hesitate", "grasp") and self.held_id is None
+
 
 class Worker:
     """The simulated worker: ``Worker(participant, layout_view, seed)``, then ``step(dt)`` each tick."""
@@ -446,7 +451,7 @@ class Worker:
         for side in due:
             del self._touched[side]
             h = self._hands[side]
-            if h.action not in ("reach", "hesitate", "grasp") or h.held_id is not None:
+            if not h.reaching:
                 continue
             self._emit("withdrew", side, h.target_id, h.target_pos)
             self._start_return(side, speed=WITHDRAW_SPEED)
@@ -490,7 +495,7 @@ class Worker:
     # --- the per-hand machine -----------------------------------------------------------------------
     def _update_hand(self, side: str, apples: dict[str, np.ndarray]) -> None:
         h, t, p = self._hands[side], self.t, self.participant
-        if h.action in ("reach", "hesitate", "grasp") and h.held_id is None:
+        if h.reaching:
             target = apples.get(h.target_id) if h.target_id is not None else None
             if target is None:  # taken away (by the robot): react after the reaction time
                 if h.vanished_t is None:

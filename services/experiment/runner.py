@@ -201,6 +201,8 @@ class _Probe:
     _last: dict[str, tuple] = field(default_factory=dict)
     _skeleton: Skeleton | None = None
     """The newest skeleton (its wrists go in a collision's line)."""
+    cut: RunResult | None = None
+    """The run cut off at ``max_run_s``, on the first tick past it (not when the session's loop next looks)."""
 
     def _log(self, kind: str, t_s: float, **fields) -> None:
         if self.events is not None:
@@ -219,6 +221,8 @@ class _Probe:
                 self.last_step = tick.step
                 self.advanced_at = time.monotonic()
                 self.session.start(self.clock.now_s, time.monotonic())
+                if self.cut is None:
+                    self.cut = self.session.cut_off(self.clock.now_s, time.monotonic())
 
     def on_collision(self, key: str, msg) -> None:
         with self.lock:
@@ -306,7 +310,7 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
                     break
                 time.sleep(0.2)
                 with probe.lock:
-                    cut = session.cut_off(probe.clock.now_s, time.monotonic()) if probe.clock.active else None
+                    cut = probe.cut
                     results = list(session.results)
                     stalled = time.monotonic() - probe.advanced_at
                 for r in results[reported:]:

@@ -134,7 +134,7 @@ def test_a_run_cut_off_ends_its_session_and_a_new_one_continues_the_participant_
     runs = [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines()]
     # 12 s is too short for any run: each is cut off, and the second comes from a new session, seeded anew.
     assert [(x["run"], x["finished"]) for x in runs] == [(1, False), (2, False)]
-    assert runs[0]["seed"] != runs[1]["seed"] and all(11.5 < x["cycle_time_s"] < 13.0 for x in runs)
+    assert runs[0]["seed"] != runs[1]["seed"] and all(12.0 <= x["cycle_time_s"] < 12.2 for x in runs), runs
     assert "a new session goes on from run 2" in r.stdout and len(list((folder / "cells").iterdir())) == 2
 
 

@@ -69,6 +69,14 @@ class RobotSegments:
         long = np.linalg.norm(b - a, axis=1) >= 1e-3
         return [(self.names[k], a[k], b[k]) for k in np.flatnonzero(long)]
 
+    def points(self, spacing_m: float) -> np.ndarray:
+        """(M, 3) points along the segments now, both ends included, at most ``spacing_m`` apart, m, world."""
+        out = [np.zeros((0, 3))]
+        for _, a, b in self.now():
+            n = 1 + int(np.ceil(np.linalg.norm(b - a) / spacing_m))
+            out.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+        return np.concatenate(out)
+
 
 def moving_shapes(cell: Cell, capsules: list[Capsule] | None, header: Header,
                   robot: RobotSegments | None = None) -> SceneState:

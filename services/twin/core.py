@@ -32,6 +32,8 @@ from twin.worker_body import WorkerBody
 
 log = logging.getLogger("hrcell.twin")
 
+ROBOT_POINT_SPACING_M = 0.05
+"""The spacing of the points along the robot's links that the worker keeps clear of (``_robot_over_bench``)."""
 WORKER_HZ = 30.0  # the body tracker's rate; the motion model is smooth and the physics moves the capsules to its targets
 CAMERA_READOUT_S = 1.0 / 60.0
 """A frame is rendered from the scene at its capture time and published this much later: the renderer
@@ -166,9 +168,10 @@ class TwinCore:
         return population(self.config.participant_seed + 1, seed=0)[self.config.participant_seed]
 
     def _robot_over_bench(self) -> np.ndarray:
-        """(M, 3) origins of the robot's links above the bench top and over its footprint, m."""
+        """(M, 3) points along the robot's links (each joint's parent origin to its child's, at most
+        ``ROBOT_POINT_SPACING_M`` apart) above the bench top and over its footprint, m."""
         layout = self.cell.layout
-        p = np.array([link.entity.pose.p for link in self.cell.articulation.links], float)
+        p = self._robot_segments.points(ROBOT_POINT_SPACING_M)
         (cx, cy), (sx, sy) = layout.bench_centre_xy_m, layout.bench_size_m[:2]
         over = (np.abs(p[:, 0] - cx) <= sx / 2) & (np.abs(p[:, 1] - cy) <= sy / 2) & (p[:, 2] > layout.table_height_m)
         return p[over]

@@ -82,8 +82,9 @@ REACH_CACHE_SIZE = 4096
 CROSS_BODY_M = 0.18
 """A one-handed worker still uses the other hand for apples this far across the body midline (m)."""
 HEAD_CLEARANCE_M = 0.30
-"""Nor does it start a reach that would lean its head within this of a robot link's origin (3D, anywhere
-from where the head is to where the reach's lean takes it), m: bending over the bench for a far apple,
+"""Nor does it start a reach that would lean its head within this of the robot (3D, of any of its
+``LayoutView.robot_points``, anywhere from where the head is to where the reach's lean takes it), m:
+bending over the bench for a far apple,
 a tall worker's head comes up against the upper forearm of a Baxter arm working over the strip
 (measured: most worker-robot contacts of participant 0's runs were head against forearm)."""
 WAIT_WITHDRAW_S = 1.0
@@ -134,8 +135,9 @@ class LayoutView:
     release_height_m: float = 0.05
     """How far above the buffer position the apple's centre is when the hand lets it go, m."""
     robot_points: Callable[[], np.ndarray] | None = None
-    """Points on the robot over the bench now ((M, 3), m), read when the worker chooses an apple; None:
-    no robot to keep clear of (``Participant.robot_clearance_m``)."""
+    """Points on the robot over the bench now ((M, 3), m; the twin's lie along its links, 5 cm apart at
+    most), read when the worker chooses an apple; None: no robot to keep clear of
+    (``Participant.robot_clearance_m``)."""
 
     def robot_now(self) -> np.ndarray:
         """The robot's points over the bench now, (M, 3) (empty without a robot)."""
@@ -719,8 +721,10 @@ class Worker:
             claimed = set().union(*(self._claimed(s) for s in SIDES))
             sgn = 1.0 if side == "right" else -1.0
             # The second hand takes the nearest apple on its own side of the body (hands do not cross).
+            robot = self.layout.robot_now()
             ids = [i for i in sorted(apples) if i not in claimed and self.can_reach(side, apples[i])
-                   and sgn * float(np.dot(apples[i] - self._stand, self._right)) > -0.05]
+                   and sgn * float(np.dot(apples[i] - self._stand, self._right)) > -0.05
+                   and (not len(robot) or self._clear_of_robot(apples[i], [side], robot))]
             if ids:
                 here = self.held_position(side)
                 apple = min(ids, key=lambda i: float(np.linalg.norm(apples[i] - here)))

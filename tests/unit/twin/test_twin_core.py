@@ -77,6 +77,30 @@ def test_a_worker_hand_driven_into_a_robot_link_is_a_collision_event(withdraws):
     assert core.worker.touches == (len(events) if withdraws else 0)
 
 
+def test_the_worker_keeps_clear_of_points_all_along_the_robot_s_links_over_the_bench():
+    core = _core("yumi")  # (at home YuMi's arms are over the bench's far edge; Baxter's are not)
+    try:
+        segments = core._robot_segments.now()
+        points = core._robot_segments.points(0.05)
+        for _, a, b in segments:  # each link's ends, and points along it no more than 5 cm apart
+            on = points[np.linalg.norm(np.cross(points - a, b - a), axis=1) < 1e-6 * np.linalg.norm(b - a)]
+            along = np.sort((on - a) @ (b - a) / np.dot(b - a, b - a))
+            along = along[(along >= -1e-9) & (along <= 1 + 1e-9)]
+            assert along[0] < 1e-9 and along[-1] > 1 - 1e-9
+            assert np.diff(along).max() * np.linalg.norm(b - a) <= 0.05 + 1e-9
+        layout = core.cell.layout
+        over = core._robot_over_bench()
+        (cx, cy), (sx, sy) = layout.bench_centre_xy_m, layout.bench_size_m[:2]
+        assert len(over) and np.all(np.abs(over[:, 0] - cx) <= sx / 2) and np.all(np.abs(over[:, 1] - cy) <= sy / 2)
+        assert np.all(over[:, 2] > layout.table_height_m)
+        # More than the links' origins: the points between them are what the worker's way must clear.
+        origins = np.array([link.entity.pose.p for link in core.cell.articulation.links])
+        assert np.linalg.norm(over[:, None] - origins[None], axis=2).min(axis=1).max() > 0.04
+        assert np.array_equal(core.worker.layout.robot_now(), over)
+    finally:
+        core.close()
+
+
 def _run(seed: int, steps: int = 240 * 3) -> list[tuple]:
     core = TwinCore(Config(robot="yumi", render=False, seed=seed, participant_seed=2))
     trace = []

@@ -515,6 +515,27 @@ def test_the_worker_does_not_lean_its_head_into_the_robot():
     assert first == ["far"]
 
 
+def test_the_second_hand_of_a_two_handed_pick_leaves_alone_an_apple_the_robot_is_over():
+    # Both hands go: the first for the left apple; the second would take the right one, but a gripper is
+    # over it, so the second hand stays at rest.
+    p = Participant(seed=3, preferred_hand="left", hesitation_prob=0.0, change_of_mind_prob=0.0,
+                    both_hands_prob=1.0, target_policy_weights=(0.0, 0.0, 1.0))  # fmt: skip
+    grid = apple_grid()
+    left, right = grid["apple_0"], grid["apple_4"]
+    gripper = np.array([right[0] - 0.05, right[1], TABLE_M + 0.15])
+
+    def reaches(robot):
+        view = layout(apples={"left": left, "right": right}, robot_points=lambda: robot)
+        worker, hands = Worker(p, view, seed=0), []
+        while worker.t < 2.0:
+            hands += [(e.hand, e.object_id) for e in worker.step(DT).events if e.kind == "reach_started"]
+        return hands
+
+    assert reaches(np.zeros((0, 3))) == [("left", "left"), ("right", "right")]
+    # With the gripper there the first hand's choice is the same (the left apple is clear of it).
+    assert reaches(gripper[None]) == [("left", "left")]
+
+
 def test_a_worker_waiting_for_the_robot_takes_its_hands_off_the_bench():
     # The only apple lies under the gripper: the worker waits, its hands at rest over the bench at first,
     # then off the bench in front of its hips (hands hovering beside a working arm hold it at the

@@ -15,7 +15,7 @@ worker waits for the robot to clear its apple), or when the cell fails: it stops
 ``stall_s`` of wall time, or the supervisor gives up on a service. A session cut off that way is
 continued by a new one, its first run numbered next and its scene seeded anew (``session_seed``), until
 the participant has ``runs`` runs. A failed session raises ``SessionError`` with the reason and its run
-folder.
+folder; a cell whose loopback port was taken before its bus bound it is brought up again on another.
 """
 
 from __future__ import annotations
@@ -44,6 +44,10 @@ from services.task.config import Config as TaskConfig
 from services.task.strategy import likely_areas
 
 log = logging.getLogger("hrcell.experiment")
+PORT_TRIES = 3
+"""How many loopback ports a session's cell is brought up on before its session fails (``run_session``)."""
+ADDRESS_IN_USE = "Address already in use"
+"""What a Zenoh session that could not bind its listener says (the OS's error, errno 98)."""
 
 STRATEGIES = ("detection", "tracking", "intent")
 KNOWN = (*STRATEGIES, ALONE)
@@ -273,11 +277,30 @@ class _Probe:
             self.session.on_reset(t, time.monotonic(), finished=msg.finished, robot_apples=msg.robot_apples)
 
 
+class _PortTaken(SessionError):
+    """The loopback port picked for the session's cell was taken before its bus bound it."""
+
+
 def run_session(settings: Settings, strategy: str, participant: int, run_dir: Path,
                 on_run: Callable[[RunResult], None] | None = None, stop: threading.Event | None = None,
                 first_run: int = 1) -> list[RunResult]:  # fmt: skip
     """Bring the cell up for one participant and strategy, and return its runs' results (runs
-    ``first_run`` to ``settings.runs``, or fewer when one is cut off)."""
+    ``first_run`` to ``settings.runs``, or fewer when one is cut off). A cell whose port was taken
+    between its pick and its bind (by another session's ephemeral port: the OS picks both) comes up
+    again on another, up to ``PORT_TRIES`` times."""
+    for attempt in range(1, PORT_TRIES + 1):
+        try:
+            return _session(settings, strategy, participant, run_dir, on_run, stop, first_run)
+        except _PortTaken as exc:
+            if attempt == PORT_TRIES:
+                raise
+            log.warning("%s: bringing the cell up again on another port", exc)
+    raise AssertionError("unreachable")
+
+
+def _session(settings: Settings, strategy: str, participant: int, run_dir: Path,
+             on_run: Callable[[RunResult], None] | None, stop: threading.Event | None,
+             first_run: int) -> list[RunResult]:  # fmt: skip
     d = deployment_for(settings, strategy, participant, first_run)
     endpoint = free_loopback_endpoint()
     section = d.bus_for("local")
@@ -290,7 +313,15 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
     probe = _Probe(session, events=events)
     halt = threading.Event()
     codes: list[int] = []
-    thread = threading.Thread(target=lambda: codes.append(sup.run(stop=halt)), name="experiment-cell", daemon=True)
+    raised: list[Exception] = []
+
+    def cell() -> None:
+        try:
+            codes.append(sup.run(stop=halt))
+        except Exception as exc:  # (the supervisor could not start: its bus, its run folder)
+            raised.append(exc)
+
+    thread = threading.Thread(target=cell, name="experiment-cell", daemon=True)
     thread.start()
     reported = 0
     try:
@@ -320,7 +351,11 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
                 if cut is not None or len(results) >= wanted:
                     break
                 if not thread.is_alive():
-                    raise SessionError(f"the cell stopped (supervisor exit code {codes[0] if codes else '?'})", sup.run_dir)
+                    if raised and ADDRESS_IN_USE in str(raised[0]) and not results:
+                        raise _PortTaken(f"the port of the cell's bus, {endpoint}, was taken", sup.run_dir)
+                    why = (f"supervisor exit code {codes[0]}" if codes
+                           else f"the supervisor failed: {raised[0]}" if raised else "the supervisor ended")
+                    raise SessionError(f"the cell stopped ({why})", sup.run_dir)
                 if stalled > settings.stall_s:
                     raise SessionError(f"the lockstep clock has not advanced for {stalled:.0f} s (step {probe.last_step})", sup.run_dir)
             for sub in subs:

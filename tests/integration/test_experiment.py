@@ -138,6 +138,29 @@ def test_a_run_cut_off_ends_its_session_and_a_new_one_continues_the_participant_
     assert "a new session goes on from run 2" in r.stdout and len(list((folder / "cells").iterdir())) == 2
 
 
+def test_a_cell_whose_port_was_taken_before_it_bound_it_comes_up_on_another(tmp_path: Path, monkeypatch) -> None:
+    import socket
+
+    from services.experiment import runner
+
+    # The race made certain: the first port the session picks is already another listener's.
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    picks = [f"tcp/127.0.0.1:{taken.getsockname()[1]}"]
+    pick = runner.free_loopback_endpoint
+    monkeypatch.setattr(runner, "free_loopback_endpoint", lambda: picks.pop() if picks else pick())
+    settings = runner.Settings(deploy=str(ROOT / "deploy/cell.sim.yaml"), strategies=("detection",), participants=(0,),
+                               runs=1, max_run_s=5.0)  # fmt: skip
+    try:
+        got = runner.run_session(settings, "detection", 0, tmp_path / "cells")
+    finally:
+        taken.close()
+    assert [(r.run, r.finished) for r in got] == [(1, False)] and got[0].cycle_time_s >= 5.0
+    first, second = sorted((tmp_path / "cells").iterdir())  # the cell that could not bind, and the one that ran
+    assert not (first / "twin.log").exists() and (second / "twin.log").exists()
+
+
 def _processes_of(run_dir: Path) -> list[int]:
     """Processes whose environment names ``run_dir`` as their run folder (the cell's services)."""
     from common.service import RUN_DIR_ENV

@@ -288,14 +288,12 @@ def run_session(settings: Settings, strategy: str, participant: int, run_dir: Pa
     ``first_run`` to ``settings.runs``, or fewer when one is cut off). A cell whose port was taken
     between its pick and its bind (by another session's ephemeral port: the OS picks both) comes up
     again on another, up to ``PORT_TRIES`` times."""
-    for attempt in range(1, PORT_TRIES + 1):
+    for _ in range(PORT_TRIES - 1):
         try:
             return _session(settings, strategy, participant, run_dir, on_run, stop, first_run)
         except _PortTaken as exc:
-            if attempt == PORT_TRIES:
-                raise
             log.warning("%s: bringing the cell up again on another port", exc)
-    raise AssertionError("unreachable")
+    return _session(settings, strategy, participant, run_dir, on_run, stop, first_run)
 
 
 def _session(settings: Settings, strategy: str, participant: int, run_dir: Path,

@@ -84,9 +84,9 @@ CROSS_BODY_M = 0.18
 HEAD_CLEARANCE_M = 0.30
 """Nor does it start a reach that would lean its head within this of the robot (3D, of any of its
 ``LayoutView.robot_points``, anywhere from where the head is to where the reach's lean takes it), m:
-bending over the bench for a far apple,
-a tall worker's head comes up against the upper forearm of a Baxter arm working over the strip
-(measured: most worker-robot contacts of participant 0's runs were head against forearm)."""
+bending over the bench for a far apple, a tall worker's head comes up against the upper forearm of a
+Baxter arm working over the strip (measured: most worker-robot contacts of participant 0's runs were
+head against forearm)."""
 WAIT_WITHDRAW_S = 1.0
 """A worker with nothing it may pick for this long (the apples left lie where the robot works, or there
 are none) takes its hands off the bench, in front of the hips, until it has (s). Hands left hovering over

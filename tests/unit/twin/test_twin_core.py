@@ -78,7 +78,7 @@ def test_a_worker_hand_driven_into_a_robot_link_is_a_collision_event(withdraws):
 
 
 def test_the_worker_keeps_clear_of_points_all_along_the_robot_s_links_over_the_bench():
-    core = _core("yumi")  # (at home YuMi's arms are over the bench's far edge; Baxter's are not)
+    core = _core("yumi")  # (at home more of YuMi's arms lie over the bench's far edge than of Baxter's)
     try:
         segments = core._robot_segments.now()
         points = core._robot_segments.points(0.05)

@@ -607,10 +607,7 @@ class Worker:
         free = self._carriers(free)
         reach = {i: [s for s in free if self.can_reach(s, apples[i])] for i in sorted(apples) if i not in claimed}
         robot = self.layout.robot_now()
-        if len(robot):
-            ids = [i for i, hs in reach.items() if hs and self._clear_of_robot(apples[i], hs, robot)]
-        else:
-            ids = [i for i, hs in reach.items() if hs]
+        ids = [i for i, hs in reach.items() if hs and self._clear_of_robot(apples[i], hs, robot)]
         if not ids:
             return None
         policy = int(self.rng.choice(3, p=np.asarray(p.target_policy_weights, float)))
@@ -638,7 +635,10 @@ class Worker:
 
     def _clear_of_robot(self, apple: np.ndarray, hands: list[str], robot: np.ndarray) -> bool:
         """No robot point within the clearance (horizontally) of the apple or of the line to it from the
-        nearer of the hands that could take it, nor within ``HEAD_CLEARANCE_M`` of the head's way there."""
+        nearer of the hands that could take it, nor within ``HEAD_CLEARANCE_M`` of the head's way there
+        (True without a robot point)."""
+        if not len(robot):
+            return True
         apple = np.asarray(apple, float)
         start = {s: self.held_position(s) for s in hands}
         side = min(hands, key=lambda s: float(np.linalg.norm(start[s] - apple)))
@@ -724,7 +724,7 @@ class Worker:
             robot = self.layout.robot_now()
             ids = [i for i in sorted(apples) if i not in claimed and self.can_reach(side, apples[i])
                    and sgn * float(np.dot(apples[i] - self._stand, self._right)) > -0.05
-                   and (not len(robot) or self._clear_of_robot(apples[i], [side], robot))]
+                   and self._clear_of_robot(apples[i], [side], robot)]
             if ids:
                 here = self.held_position(side)
                 apple = min(ids, key=lambda i: float(np.linalg.norm(apples[i] - here)))
